@@ -1,0 +1,3 @@
+//! `hlr`: the highlight-removal stage for COLMAP workspaces.
+
+fn main() {}
