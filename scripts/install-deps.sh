@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Installs what hlr's tests and scripts need and is not there yet:
+#   - COLMAP from Debian (apt-get; `apt-get update` only when something must be installed),
+#   - a Python virtual environment under the repo (.venv, ignored by git) with pycolmap 4.x from PyPI,
+#     pytest, numpy and scikit-image (the reference SSIM).
+# Idempotent: when everything is present it only checks, in about a second.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+log() { printf '[install-deps] %s\n' "$*"; }
+
+apt_packages=()
+command -v colmap >/dev/null 2>&1 || apt_packages+=(colmap)
+# Extra Debian packages a caller asks for (e.g. HLR_APT_EXTRA="chromium").
+for p in ${HLR_APT_EXTRA:-}; do
+  dpkg -s "$p" >/dev/null 2>&1 || apt_packages+=("$p")
+done
+if [ ${#apt_packages[@]} -gt 0 ]; then
+  if [ "$(id -u)" != 0 ] && ! command -v sudo >/dev/null 2>&1; then
+    log "need root to install: ${apt_packages[*]}"; exit 1
+  fi
+  SUDO=""; [ "$(id -u)" != 0 ] && SUDO=sudo
+  log "installing from Debian: ${apt_packages[*]}"
+  $SUDO apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${apt_packages[@]}" >/dev/null
+fi
+log "colmap: $(command -v colmap) ($(colmap help 2>&1 | head -n1 | sed 's/ --.*//'))"
+
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  log "creating .venv with $($PY --version)"
+  "$PY" -m venv .venv
+fi
+want='pycolmap>=4,<5 pytest numpy scikit-image'
+if ! .venv/bin/python -c 'import pycolmap, pytest, numpy, skimage; assert int(pycolmap.__version__.split(".")[0]) == 4' 2>/dev/null; then
+  log "installing into .venv: $want"
+  .venv/bin/pip install -q --disable-pip-version-check $want
+fi
+log "pycolmap: $(.venv/bin/python -c 'import pycolmap; print(pycolmap.__version__, "cuda" if pycolmap.has_cuda else "cpu")')"

@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# The README's test command: installs what is missing, builds, runs every test.
+#   cargo test --workspace        (unit, property and integration tests of the Rust crates)
+#   pytest tests/                 (pycolmap- and COLMAP-CLI-driven integration tests)
+# Long soak and full-resolution runs are `#[ignore]`d; run them with `cargo test -- --ignored` or scripts/bench.sh.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+./scripts/install-deps.sh
+echo "[test] cargo build (release binary for the integration tests)"
+cargo build --release --locked -p hlr-stage
+echo "[test] cargo test --workspace"
+cargo test --workspace --locked
+echo "[test] pytest tests/"
+export HLR_BIN="$PWD/target/release/hlr"
+.venv/bin/python -m pytest tests/ -q
