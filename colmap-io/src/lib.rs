@@ -9,6 +9,8 @@
 
 pub mod camera;
 pub mod error;
+pub mod pose;
 
 pub use camera::{Camera, CameraModel};
 pub use error::{Error, Result};
+pub use pose::Rigid3;
