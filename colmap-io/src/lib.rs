@@ -10,7 +10,13 @@
 pub mod camera;
 pub mod error;
 pub mod pose;
+pub mod sparse;
 
 pub use camera::{Camera, CameraModel};
 pub use error::{Error, Result};
 pub use pose::Rigid3;
+pub use sparse::{
+    detect_format, detect_text_dialect, read_binary, read_reconstruction, read_text, write_binary,
+    write_text, write_text_dialect, DataId, Frame, Image, Point2D, Point3D, Reconstruction, Rig,
+    RigSensor, SensorId, SensorType, SparseFormat, TextDialect, TrackElement,
+};
