@@ -24,6 +24,31 @@ pub struct Cli {
 pub enum Command {
     /// Describe a COLMAP workspace: model, database and mesh, as hlr reads them.
     Inspect(InspectArgs),
+    /// Rewrite a sparse model in binary or text (like `colmap model_converter`).
+    Convert(ConvertArgs),
+}
+
+/// `hlr convert`.
+#[derive(Debug, Args)]
+pub struct ConvertArgs {
+    /// The sparse model folder to read (binary or text).
+    #[arg(long, visible_alias = "input_path", value_name = "DIR")]
+    pub input: PathBuf,
+    /// The folder to write (created if missing).
+    #[arg(long, visible_alias = "output_path", value_name = "DIR")]
+    pub output: PathBuf,
+    /// BIN or TXT.
+    #[arg(long, visible_alias = "output_type", value_enum, ignore_case = true)]
+    pub output_type: OutputType,
+}
+
+/// `--output-type`.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum OutputType {
+    /// cameras.bin, images.bin, points3D.bin (and rigs.bin, frames.bin for 4.x models).
+    Bin,
+    /// The same as text.
+    Txt,
 }
 
 /// Where the workspace and its parts are; every part is found automatically unless given.
@@ -67,6 +92,9 @@ pub struct InspectArgs {
     /// Print one JSON object instead of the summary.
     #[arg(long)]
     pub json: bool,
+    /// Also open every image of the model and check it exists and matches its camera's size.
+    #[arg(long)]
+    pub check_images: bool,
 }
 
 impl WorkspaceArgs {

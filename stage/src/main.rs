@@ -4,6 +4,7 @@
 //! `colmap-io`; this crate only wires them together.
 
 mod cli;
+mod convert;
 mod inspect;
 
 use anyhow::Result;
@@ -26,6 +27,7 @@ fn main() -> std::process::ExitCode {
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Inspect(args) => inspect::run(&args, cli.quiet),
+        Command::Convert(args) => convert::run(&args),
     }
 }
 
