@@ -9,6 +9,15 @@
 
 pub mod camera;
 pub mod error;
+pub mod image_file;
+pub mod mesh;
+pub mod srgb;
 
 pub use camera::{Camera, CameraModel};
 pub use error::{Error, Result};
+pub use image_file::{
+    check_size, image_dimensions, read_image, write_exr, write_image, Encoding, FileFormat,
+    ImageInfo, RgbImage,
+};
+pub use mesh::{read_ply, write_ply, Mesh};
+pub use srgb::{linear_from_srgb, srgb_from_linear};

@@ -1,0 +1,1128 @@
+//! Image files in and out of linear RGB: 8/16-bit PNG, JPEG, 8/16/32-bit TIFF (through `image`) and float EXR
+//! (through `exr`).
+//!
+//! The method is linear in radiance, so every image is decoded to linear `f32` RGB on read and encoded back on
+//! write, in the input's own format, bit depth and channel count ([`ImageInfo`] carries them from
+//! [`read_image`] to [`write_image`]). Integer pixels are sRGB-encoded unless the caller says
+//! [`Encoding::Linear`] (embedded gamma or ICC profiles are not interpreted); float pixels (EXR, 32-bit TIFF)
+//! are always linear. Grey images become RGB with three equal channels; alpha is dropped on read, and written
+//! back fully opaque.
+//!
+//! The format is recognised from the file's first bytes, not its extension. Decoding is bounded: at most
+//! [`MAX_PIXELS`] pixels, and `image`'s decoders may allocate at most [`MAX_DECODE_BYTES`], so a corrupt header
+//! claiming a gigantic image fails instead of exhausting memory.
+
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::Path;
+
+use image::{DynamicImage, ImageBuffer, ImageFormat, ImageReader, Limits};
+
+use crate::error::{Error, Result};
+use crate::srgb::{
+    linear_from_srgb16, linear_from_srgb8, srgb16_from_linear, srgb8_from_linear, unit_to_code,
+};
+
+/// The most pixels one image may have (2^28, about 268 megapixels: 3.2 GB as linear RGB `f32`).
+pub const MAX_PIXELS: u64 = 1 << 28;
+
+/// The most memory `image`'s decoders may allocate for one file (2 GiB: a 16-bit RGBA image of 268 Mpx).
+pub const MAX_DECODE_BYTES: u64 = 2 << 30;
+
+/// JPEG quality of [`write_image`] (the `image` crate's 1..=100 scale; 95 keeps re-encoding losses far below
+/// the specular signal).
+pub const JPEG_QUALITY: u8 = 95;
+
+/// The first four bytes of every OpenEXR file.
+const EXR_MAGIC: [u8; 4] = [0x76, 0x2f, 0x31, 0x01];
+
+/// A linear-light RGB image: `f32` values, interleaved `r g b`, row-major, top row first.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RgbImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// `3 * width * height` values; pixel `(x, y)` starts at `3 * (y * width + x)`.
+    pub data: Vec<f32>,
+}
+
+impl RgbImage {
+    /// A black image of the given size.
+    pub fn new(width: u32, height: u32) -> Self {
+        RgbImage {
+            width,
+            height,
+            data: vec![0.0; 3 * width as usize * height as usize],
+        }
+    }
+
+    /// Where pixel `(x, y)` starts in `data`.
+    ///
+    /// # Panics
+    /// If `(x, y)` is outside the image: a caller's bug, never input data.
+    fn offset(&self, x: u32, y: u32) -> usize {
+        assert!(
+            x < self.width && y < self.height,
+            "pixel ({x}, {y}) outside a {}x{} image",
+            self.width,
+            self.height
+        );
+        3 * (y as usize * self.width as usize + x as usize)
+    }
+
+    /// The linear RGB value of pixel `(x, y)` (column `x` from the left, row `y` from the top).
+    ///
+    /// # Panics
+    /// If `(x, y)` is outside the image.
+    pub fn get(&self, x: u32, y: u32) -> [f32; 3] {
+        let i = self.offset(x, y);
+        [self.data[i], self.data[i + 1], self.data[i + 2]]
+    }
+
+    /// Sets the linear RGB value of pixel `(x, y)`.
+    ///
+    /// # Panics
+    /// If `(x, y)` is outside the image.
+    pub fn set(&mut self, x: u32, y: u32, rgb: [f32; 3]) {
+        let i = self.offset(x, y);
+        self.data[i..i + 3].copy_from_slice(&rgb);
+    }
+
+    /// The number of pixels, `width * height`.
+    pub fn pixel_count(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+}
+
+/// How integer pixel values relate to light.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Encoding {
+    /// sRGB transfer curve (IEC 61966-2-1): what cameras and COLMAP's image folders hold.
+    #[default]
+    Srgb,
+    /// Values proportional to light (already linear; `--input-encoding linear`).
+    Linear,
+}
+
+/// The container formats `hlr` reads and writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FileFormat {
+    /// PNG, 8 or 16 bits.
+    Png,
+    /// JPEG (baseline or progressive), 8 bits.
+    Jpeg,
+    /// TIFF, 8 or 16 bits integer or 32 bits float.
+    Tiff,
+    /// OpenEXR, 16 (half) or 32 bits float.
+    Exr,
+}
+
+impl FileFormat {
+    /// The format a file name's extension names (case-insensitive), if any.
+    pub fn from_extension(path: impl AsRef<Path>) -> Option<FileFormat> {
+        let ext = path.as_ref().extension()?.to_str()?.to_ascii_lowercase();
+        match ext.as_str() {
+            "png" => Some(FileFormat::Png),
+            "jpg" | "jpeg" | "jpe" => Some(FileFormat::Jpeg),
+            "tif" | "tiff" => Some(FileFormat::Tiff),
+            "exr" => Some(FileFormat::Exr),
+            _ => None,
+        }
+    }
+}
+
+/// What [`write_image`] needs to write an image back as it was read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageInfo {
+    /// The container format.
+    pub format: FileFormat,
+    /// Bits per channel: 8 or 16 (integer, or half float for EXR), or 32 (float).
+    pub bit_depth: u8,
+    /// Channels in the file: 1 grey, 2 grey + alpha, 3 RGB, 4 RGBA.
+    pub channels: u8,
+    /// The transfer of the integer values ([`Encoding::Linear`] for float formats, whatever was asked).
+    pub encoding: Encoding,
+}
+
+/// Opens `path` for reading and tells whether it starts with the EXR magic number.
+fn open_and_sniff(path: &Path) -> Result<(File, bool)> {
+    let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut magic = [0u8; 4];
+    let mut read = 0;
+    while read < magic.len() {
+        match file.read(&mut magic[read..]) {
+            Ok(0) => break,
+            Ok(n) => read += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(Error::io(path, e)),
+        }
+    }
+    let is_exr = read == 4 && magic == EXR_MAGIC;
+    // Reopen rather than seek, so the decoder sees the file from its first byte.
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    Ok((file, is_exr))
+}
+
+/// An `image` reader over `file`, its format guessed from the content, with the decode limits set.
+fn image_reader(path: &Path, file: File) -> Result<ImageReader<BufReader<File>>> {
+    let mut reader = ImageReader::new(BufReader::new(file))
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?;
+    let mut limits = Limits::default();
+    limits.max_alloc = Some(MAX_DECODE_BYTES);
+    reader.limits(limits);
+    Ok(reader)
+}
+
+/// The [`FileFormat`] of an `image` format, or an error naming what was found.
+fn file_format(path: &Path, format: Option<ImageFormat>) -> Result<FileFormat> {
+    match format {
+        Some(ImageFormat::Png) => Ok(FileFormat::Png),
+        Some(ImageFormat::Jpeg) => Ok(FileFormat::Jpeg),
+        Some(ImageFormat::Tiff) => Ok(FileFormat::Tiff),
+        Some(other) => Err(Error::image(
+            path,
+            format!("{other:?} files are not supported; hlr reads PNG, JPEG, TIFF and EXR"),
+        )),
+        None => Err(Error::image(
+            path,
+            "not a PNG, JPEG, TIFF or EXR file (unrecognised first bytes)",
+        )),
+    }
+}
+
+/// An error unless `width x height` is a non-empty image within [`MAX_PIXELS`].
+fn check_pixel_count(path: &Path, width: u64, height: u64) -> Result<()> {
+    if width == 0 || height == 0 {
+        return Err(Error::image(
+            path,
+            format!("image is empty ({width}x{height})"),
+        ));
+    }
+    if width.saturating_mul(height) > MAX_PIXELS {
+        return Err(Error::image(
+            path,
+            format!("image is {width}x{height}, more than the {MAX_PIXELS} pixels hlr handles"),
+        ));
+    }
+    Ok(())
+}
+
+/// An `image` error as ours: I/O failures stay I/O errors, the rest are decoding problems.
+fn image_error(path: &Path, e: image::ImageError) -> Error {
+    match e {
+        image::ImageError::IoError(io) => Error::io(path, io),
+        other => Error::image(path, other.to_string()),
+    }
+}
+
+/// Linear RGB from interleaved integer samples with `channels` per pixel (grey is spread to RGB, alpha dropped).
+fn rgb_from_samples<T: Copy>(
+    width: u32,
+    height: u32,
+    samples: &[T],
+    channels: usize,
+    to_linear: impl Fn(T) -> f32,
+) -> RgbImage {
+    let mut data = Vec::with_capacity(3 * width as usize * height as usize);
+    for pixel in samples.chunks_exact(channels) {
+        if channels >= 3 {
+            data.extend([
+                to_linear(pixel[0]),
+                to_linear(pixel[1]),
+                to_linear(pixel[2]),
+            ]);
+        } else {
+            let grey = to_linear(pixel[0]);
+            data.extend([grey, grey, grey]);
+        }
+    }
+    RgbImage {
+        width,
+        height,
+        data,
+    }
+}
+
+/// Reads an image file into linear RGB, with what is needed to write it back the same way.
+///
+/// `encoding` says how integer samples relate to light; float formats ignore it and report
+/// [`Encoding::Linear`]. A missing or unreadable file is [`Error::Io`]; a corrupt, truncated or unsupported
+/// one is [`Error::Image`]; both name the file.
+pub fn read_image(path: impl AsRef<Path>, encoding: Encoding) -> Result<(RgbImage, ImageInfo)> {
+    let path = path.as_ref();
+    let (file, is_exr) = open_and_sniff(path)?;
+    if is_exr {
+        drop(file);
+        return read_exr(path);
+    }
+    let reader = image_reader(path, file)?;
+    let format = file_format(path, reader.format())?;
+    let decoded = reader.decode().map_err(|e| image_error(path, e))?;
+    let (width, height) = (decoded.width(), decoded.height());
+    check_pixel_count(path, u64::from(width), u64::from(height))?;
+
+    let decode8 = |v: u8| match encoding {
+        Encoding::Srgb => linear_from_srgb8(v),
+        Encoding::Linear => f32::from(v) / 255.0,
+    };
+    let decode16 = |v: u16| match encoding {
+        Encoding::Srgb => linear_from_srgb16(v),
+        Encoding::Linear => f32::from(v) / 65535.0,
+    };
+    let info = |bit_depth: u8, channels: u8, encoding: Encoding| ImageInfo {
+        format,
+        bit_depth,
+        channels,
+        encoding,
+    };
+    let (image, info) = match &decoded {
+        DynamicImage::ImageLuma8(b) => (
+            rgb_from_samples(width, height, b, 1, decode8),
+            info(8, 1, encoding),
+        ),
+        DynamicImage::ImageLumaA8(b) => (
+            rgb_from_samples(width, height, b, 2, decode8),
+            info(8, 2, encoding),
+        ),
+        DynamicImage::ImageRgb8(b) => (
+            rgb_from_samples(width, height, b, 3, decode8),
+            info(8, 3, encoding),
+        ),
+        DynamicImage::ImageRgba8(b) => (
+            rgb_from_samples(width, height, b, 4, decode8),
+            info(8, 4, encoding),
+        ),
+        DynamicImage::ImageLuma16(b) => (
+            rgb_from_samples(width, height, b, 1, decode16),
+            info(16, 1, encoding),
+        ),
+        DynamicImage::ImageLumaA16(b) => (
+            rgb_from_samples(width, height, b, 2, decode16),
+            info(16, 2, encoding),
+        ),
+        DynamicImage::ImageRgb16(b) => (
+            rgb_from_samples(width, height, b, 3, decode16),
+            info(16, 3, encoding),
+        ),
+        DynamicImage::ImageRgba16(b) => (
+            rgb_from_samples(width, height, b, 4, decode16),
+            info(16, 4, encoding),
+        ),
+        DynamicImage::ImageRgb32F(b) => (
+            rgb_from_samples(width, height, b, 3, |v| v),
+            info(32, 3, Encoding::Linear),
+        ),
+        DynamicImage::ImageRgba32F(b) => (
+            rgb_from_samples(width, height, b, 4, |v| v),
+            info(32, 4, Encoding::Linear),
+        ),
+        other => {
+            return Err(Error::image(
+                path,
+                format!("unsupported pixel layout {:?}", other.color()),
+            ))
+        }
+    };
+    Ok((image, info))
+}
+
+/// EXR pixels being collected, with the row length to place them.
+struct ExrPixels {
+    width: usize,
+    data: Vec<f32>,
+}
+
+/// A black buffer for an EXR layer of `resolution` (whatever channels are being read).
+fn exr_pixels_for<T>(resolution: exr::math::Vec2<usize>, _channels: &T) -> ExrPixels {
+    ExrPixels {
+        width: resolution.width(),
+        data: vec![0.0; 3 * resolution.width() * resolution.height()],
+    }
+}
+
+/// Reads the first layer of an EXR file: `R`, `G`, `B` (and `A`, dropped) or a single `Y` channel.
+fn read_exr(path: &Path) -> Result<(RgbImage, ImageInfo)> {
+    use exr::prelude::traits::*;
+
+    let exr_error = |e: exr::error::Error| match e {
+        exr::error::Error::Io(io) => Error::io(path, io),
+        other => Error::image(path, format!("EXR: {other}")),
+    };
+    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(exr_error)?;
+    let header = meta
+        .headers
+        .first()
+        .ok_or_else(|| Error::image(path, "EXR file has no layer"))?;
+    let size = header.layer_size;
+    check_pixel_count(path, size.width() as u64, size.height() as u64)?;
+    let (width, height) = (
+        u32::try_from(size.width()).map_err(|_| Error::image(path, "EXR image too wide"))?,
+        u32::try_from(size.height()).map_err(|_| Error::image(path, "EXR image too tall"))?,
+    );
+    let channels = &header.channels.list;
+    let has = |name: &str| channels.iter().any(|c| c.name.eq(name));
+    let bit_depth = if channels
+        .iter()
+        .all(|c| c.sample_type == exr::meta::attribute::SampleType::F16)
+    {
+        16
+    } else {
+        32
+    };
+
+    let (data, file_channels) = if has("R") && has("G") && has("B") {
+        let image = read()
+            .no_deep_data()
+            .largest_resolution_level()
+            .specific_channels()
+            .required("R")
+            .required("G")
+            .required("B")
+            .collect_pixels(
+                exr_pixels_for,
+                |c: &mut ExrPixels, pos, (r, g, b): (f32, f32, f32)| {
+                    let i = 3 * (pos.y() * c.width + pos.x());
+                    c.data[i..i + 3].copy_from_slice(&[r, g, b]);
+                },
+            )
+            .first_valid_layer()
+            .all_attributes()
+            .from_file(path)
+            .map_err(exr_error)?;
+        (
+            image.layer_data.channel_data.pixels.data,
+            if has("A") { 4 } else { 3 },
+        )
+    } else if has("Y") {
+        let image = read()
+            .no_deep_data()
+            .largest_resolution_level()
+            .specific_channels()
+            .required("Y")
+            .collect_pixels(exr_pixels_for, |c: &mut ExrPixels, pos, (y,): (f32,)| {
+                let i = 3 * (pos.y() * c.width + pos.x());
+                c.data[i..i + 3].copy_from_slice(&[y, y, y]);
+            })
+            .first_valid_layer()
+            .all_attributes()
+            .from_file(path)
+            .map_err(exr_error)?;
+        (
+            image.layer_data.channel_data.pixels.data,
+            if has("A") { 2 } else { 1 },
+        )
+    } else {
+        let names: Vec<String> = channels.iter().map(|c| c.name.to_string()).collect();
+        return Err(Error::image(
+            path,
+            format!("EXR has neither R, G, B nor Y channels (it has {names:?})"),
+        ));
+    };
+    if data.len() != 3 * width as usize * height as usize {
+        return Err(Error::image(
+            path,
+            "EXR layer size disagrees with its header",
+        ));
+    }
+    Ok((
+        RgbImage {
+            width,
+            height,
+            data,
+        },
+        ImageInfo {
+            format: FileFormat::Exr,
+            bit_depth,
+            channels: file_channels,
+            encoding: Encoding::Linear,
+        },
+    ))
+}
+
+/// An error unless `image.data` holds exactly `3 * width * height` values.
+fn check_buffer(path: &Path, image: &RgbImage) -> Result<()> {
+    let expected = 3 * image.pixel_count();
+    if image.data.len() != expected {
+        return Err(Error::image(
+            path,
+            format!(
+                "cannot write a {}x{} image from {} values (expected {expected})",
+                image.width,
+                image.height,
+                image.data.len()
+            ),
+        ));
+    }
+    if image.width == 0 || image.height == 0 {
+        return Err(Error::image(path, "cannot write an empty image"));
+    }
+    Ok(())
+}
+
+/// Interleaved samples for `channels` channels from linear RGB: grey is the mean of R, G and B (in linear
+/// light, so a grey image read and written back is unchanged), alpha is `opaque`.
+fn samples_from_rgb<T: Copy>(
+    image: &RgbImage,
+    channels: u8,
+    encode: impl Fn(f32) -> T,
+    opaque: T,
+) -> Vec<T> {
+    let channels = usize::from(channels);
+    let mut out = Vec::with_capacity(channels * image.pixel_count());
+    for p in image.data.chunks_exact(3) {
+        if channels >= 3 {
+            out.extend([encode(p[0]), encode(p[1]), encode(p[2])]);
+        } else {
+            out.push(encode((p[0] + p[1] + p[2]) / 3.0));
+        }
+        if channels == 2 || channels == 4 {
+            out.push(opaque);
+        }
+    }
+    out
+}
+
+/// The integer image `info` describes, encoded from `image`.
+fn dynamic_from_rgb(path: &Path, image: &RgbImage, info: &ImageInfo) -> Result<DynamicImage> {
+    let (w, h) = (image.width, image.height);
+    let bad_layout = || {
+        Error::image(
+            path,
+            format!(
+                "cannot write {:?} with {} channels of {} bits",
+                info.format, info.channels, info.bit_depth
+            ),
+        )
+    };
+    let linear = info.encoding == Encoding::Linear;
+    let enc8 = |v: f32| {
+        if linear {
+            unit_to_code(v, 255.0) as u8
+        } else {
+            srgb8_from_linear(v)
+        }
+    };
+    let enc16 = |v: f32| {
+        if linear {
+            unit_to_code(v, 65535.0) as u16
+        } else {
+            srgb16_from_linear(v)
+        }
+    };
+    let built = match (info.bit_depth, info.channels) {
+        (8, 1) => ImageBuffer::from_raw(w, h, samples_from_rgb(image, 1, enc8, 255))
+            .map(DynamicImage::ImageLuma8),
+        (8, 2) => ImageBuffer::from_raw(w, h, samples_from_rgb(image, 2, enc8, 255))
+            .map(DynamicImage::ImageLumaA8),
+        (8, 3) => ImageBuffer::from_raw(w, h, samples_from_rgb(image, 3, enc8, 255))
+            .map(DynamicImage::ImageRgb8),
+        (8, 4) => ImageBuffer::from_raw(w, h, samples_from_rgb(image, 4, enc8, 255))
+            .map(DynamicImage::ImageRgba8),
+        (16, 1) => ImageBuffer::from_raw(w, h, samples_from_rgb(image, 1, enc16, u16::MAX))
+            .map(DynamicImage::ImageLuma16),
+        (16, 2) => ImageBuffer::from_raw(w, h, samples_from_rgb(image, 2, enc16, u16::MAX))
+            .map(DynamicImage::ImageLumaA16),
+        (16, 3) => ImageBuffer::from_raw(w, h, samples_from_rgb(image, 3, enc16, u16::MAX))
+            .map(DynamicImage::ImageRgb16),
+        (16, 4) => ImageBuffer::from_raw(w, h, samples_from_rgb(image, 4, enc16, u16::MAX))
+            .map(DynamicImage::ImageRgba16),
+        // Float TIFF: `image` has no grey float layout, so grey is written as RGB.
+        (32, 1..=3) => {
+            ImageBuffer::from_raw(w, h, image.data.clone()).map(DynamicImage::ImageRgb32F)
+        }
+        (32, 4) => ImageBuffer::from_raw(w, h, samples_from_rgb(image, 4, |v| v, 1.0))
+            .map(DynamicImage::ImageRgba32F),
+        _ => return Err(bad_layout()),
+    };
+    built.ok_or_else(bad_layout)
+}
+
+/// Writes `image` in the format, bit depth and channel count of `info` (normally what [`read_image`] said).
+///
+/// Integer outputs are encoded with the sRGB curve (or scaled linearly for [`Encoding::Linear`]), clamped to
+/// the code range and rounded to nearest; NaN becomes 0. Grey outputs take the mean of R, G and B; alpha, if
+/// the file had one, is written fully opaque. JPEG is written at [`JPEG_QUALITY`] and always 8 bits (a 4-channel
+/// request is written as RGB, JPEG has no alpha). EXR goes through [`write_exr`] (32-bit float), or half float
+/// when `info.bit_depth` is 16. The file name's extension is not consulted.
+pub fn write_image(path: impl AsRef<Path>, image: &RgbImage, info: &ImageInfo) -> Result<()> {
+    let path = path.as_ref();
+    check_buffer(path, image)?;
+    match info.format {
+        FileFormat::Exr => {
+            return write_exr_channels(path, image, info.bit_depth == 16, info.channels)
+        }
+        FileFormat::Tiff => {}
+        FileFormat::Png | FileFormat::Jpeg if info.bit_depth == 32 => {
+            return Err(Error::image(
+                path,
+                format!("{:?} cannot hold 32-bit float samples", info.format),
+            ))
+        }
+        FileFormat::Png | FileFormat::Jpeg => {}
+    }
+    let info = match info.format {
+        FileFormat::Jpeg => ImageInfo {
+            bit_depth: 8,
+            channels: if info.channels <= 2 { 1 } else { 3 },
+            ..*info
+        },
+        _ => *info,
+    };
+    let dynamic = dynamic_from_rgb(path, image, &info)?;
+    let file = File::create(path).map_err(|e| Error::io(path, e))?;
+    let mut out = BufWriter::new(file);
+    let written = match info.format {
+        FileFormat::Png => {
+            dynamic.write_with_encoder(image::codecs::png::PngEncoder::new(&mut out))
+        }
+        FileFormat::Jpeg => dynamic.write_with_encoder(
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, JPEG_QUALITY),
+        ),
+        FileFormat::Tiff => {
+            dynamic.write_with_encoder(image::codecs::tiff::TiffEncoder::new(&mut out))
+        }
+        FileFormat::Exr => unreachable!("EXR returned above"),
+    };
+    written.map_err(|e| image_error(path, e))?;
+    out.flush().map_err(|e| Error::io(path, e))
+}
+
+/// Writes `image` as a linear 32-bit float RGB OpenEXR file (ZIP compression, lossless).
+pub fn write_exr(path: impl AsRef<Path>, image: &RgbImage) -> Result<()> {
+    let path = path.as_ref();
+    check_buffer(path, image)?;
+    write_exr_channels(path, image, false, 3)
+}
+
+/// Writes an EXR with 1 (`Y`), 3 (`RGB`) or 4 (`RGBA`, alpha 1) channels, as `f32` or half float.
+fn write_exr_channels(path: &Path, image: &RgbImage, half: bool, channels: u8) -> Result<()> {
+    use exr::prelude::{
+        f16, Encoding as ExrEncoding, Image, SpecificChannels, Vec2, WritableImage,
+    };
+
+    let size = (image.width as usize, image.height as usize);
+    let width = image.width as usize;
+    let pixel = move |Vec2(x, y): Vec2<usize>| {
+        let i = 3 * (y * width + x);
+        [image.data[i], image.data[i + 1], image.data[i + 2]]
+    };
+    let exr_error = |e: exr::error::Error| match e {
+        exr::error::Error::Io(io) => Error::io(path, io),
+        other => Error::image(path, format!("EXR: {other}")),
+    };
+    let encoding = ExrEncoding::SMALL_LOSSLESS;
+    let result = match (channels, half) {
+        (1 | 2, false) => Image::from_encoded_channels(
+            size,
+            encoding,
+            SpecificChannels::build()
+                .with_channel("Y")
+                .with_pixel_fn(|p| {
+                    let [r, g, b] = pixel(p);
+                    ((r + g + b) / 3.0,)
+                }),
+        )
+        .write()
+        .to_file(path),
+        (1 | 2, true) => Image::from_encoded_channels(
+            size,
+            encoding,
+            SpecificChannels::build()
+                .with_channel("Y")
+                .with_pixel_fn(|p| {
+                    let [r, g, b] = pixel(p);
+                    (f16::from_f32((r + g + b) / 3.0),)
+                }),
+        )
+        .write()
+        .to_file(path),
+        (4, false) => Image::from_encoded_channels(
+            size,
+            encoding,
+            SpecificChannels::rgba(|p| {
+                let [r, g, b] = pixel(p);
+                (r, g, b, 1.0f32)
+            }),
+        )
+        .write()
+        .to_file(path),
+        (4, true) => Image::from_encoded_channels(
+            size,
+            encoding,
+            SpecificChannels::rgba(|p| {
+                let [r, g, b] = pixel(p);
+                (
+                    f16::from_f32(r),
+                    f16::from_f32(g),
+                    f16::from_f32(b),
+                    f16::ONE,
+                )
+            }),
+        )
+        .write()
+        .to_file(path),
+        (_, false) => Image::from_encoded_channels(
+            size,
+            encoding,
+            SpecificChannels::rgb(|p| {
+                let [r, g, b] = pixel(p);
+                (r, g, b)
+            }),
+        )
+        .write()
+        .to_file(path),
+        (_, true) => Image::from_encoded_channels(
+            size,
+            encoding,
+            SpecificChannels::rgb(|p| {
+                let [r, g, b] = pixel(p);
+                (f16::from_f32(r), f16::from_f32(g), f16::from_f32(b))
+            }),
+        )
+        .write()
+        .to_file(path),
+    };
+    result.map_err(exr_error)
+}
+
+/// An error unless `image` is `width x height`, the size its camera in the sparse model declares.
+pub fn check_size(path: impl AsRef<Path>, image: &RgbImage, width: u64, height: u64) -> Result<()> {
+    if u64::from(image.width) == width && u64::from(image.height) == height {
+        Ok(())
+    } else {
+        Err(Error::image(
+            path,
+            format!(
+                "image is {}x{} but its camera says {width}x{height}",
+                image.width, image.height
+            ),
+        ))
+    }
+}
+
+/// Width and height of an image file, from its header only (no pixel is decoded).
+pub fn image_dimensions(path: impl AsRef<Path>) -> Result<(u32, u32)> {
+    let path = path.as_ref();
+    let (file, is_exr) = open_and_sniff(path)?;
+    if is_exr {
+        drop(file);
+        let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|e| match e {
+            exr::error::Error::Io(io) => Error::io(path, io),
+            other => Error::image(path, format!("EXR: {other}")),
+        })?;
+        let size = meta
+            .headers
+            .first()
+            .ok_or_else(|| Error::image(path, "EXR file has no layer"))?
+            .layer_size;
+        let w =
+            u32::try_from(size.width()).map_err(|_| Error::image(path, "EXR image too wide"))?;
+        let h =
+            u32::try_from(size.height()).map_err(|_| Error::image(path, "EXR image too tall"))?;
+        return Ok((w, h));
+    }
+    let reader = image_reader(path, file)?;
+    file_format(path, reader.format())?;
+    reader.into_dimensions().map_err(|e| image_error(path, e))
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // Tests may unwrap (project rule); library code never does.
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// A test image whose values cover the range, with distinct channels.
+    fn gradient(width: u32, height: u32) -> RgbImage {
+        let mut img = RgbImage::new(width, height);
+        for y in 0..height {
+            for x in 0..width {
+                let t = (x + y * width) as f32 / (width * height - 1).max(1) as f32;
+                img.set(x, y, [t, 1.0 - t, (t * 7.0).fract()]);
+            }
+        }
+        img
+    }
+
+    fn err_text<T: std::fmt::Debug>(result: Result<T>) -> String {
+        match result {
+            Ok(v) => panic!("expected an error, got {v:?}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    fn info(format: FileFormat, bit_depth: u8, channels: u8) -> ImageInfo {
+        ImageInfo {
+            format,
+            bit_depth,
+            channels,
+            encoding: Encoding::Srgb,
+        }
+    }
+
+    #[test]
+    fn get_set_layout() {
+        let mut img = RgbImage::new(3, 2);
+        img.set(2, 1, [1.0, 2.0, 3.0]);
+        assert_eq!(img.get(2, 1), [1.0, 2.0, 3.0]);
+        assert_eq!(&img.data[15..18], &[1.0, 2.0, 3.0]);
+        assert_eq!(img.data.len(), 18);
+    }
+
+    #[test]
+    fn png8_is_exact_in_8_bit_space() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.png");
+        // Every 8-bit code in every channel.
+        let codes: Vec<u8> = (0..=255u8).collect();
+        let raw: Vec<u8> = codes.iter().flat_map(|&c| [c, 255 - c, c / 2]).collect();
+        image::RgbImage::from_raw(16, 16, raw.clone())
+            .unwrap()
+            .save(&path)
+            .unwrap();
+        let (img, got) = read_image(&path, Encoding::Srgb).unwrap();
+        assert_eq!(got, info(FileFormat::Png, 8, 3));
+        assert_eq!((img.width, img.height), (16, 16));
+        assert_eq!(
+            img.get(1, 0),
+            [
+                linear_from_srgb8(1),
+                linear_from_srgb8(254),
+                linear_from_srgb8(0)
+            ]
+        );
+        let out = dir.path().join("b.png");
+        write_image(&out, &img, &got).unwrap();
+        let back = image::open(&out).unwrap().into_rgb8().into_raw();
+        assert_eq!(back, raw);
+        assert_eq!(image_dimensions(&out).unwrap(), (16, 16));
+    }
+
+    #[test]
+    fn png16_round_trip_and_linear_encoding() {
+        let dir = tempfile::tempdir().unwrap();
+        let img = gradient(37, 11);
+        for encoding in [Encoding::Srgb, Encoding::Linear] {
+            let path = dir.path().join("c.png");
+            let i = ImageInfo {
+                encoding,
+                ..info(FileFormat::Png, 16, 3)
+            };
+            write_image(&path, &img, &i).unwrap();
+            let (back, got) = read_image(&path, encoding).unwrap();
+            assert_eq!(got, i);
+            for (a, b) in img.data.iter().zip(&back.data) {
+                assert!((a - b).abs() < 1e-4, "{a} vs {b}");
+            }
+            // Re-encoding what was read reproduces the same 16-bit codes.
+            let raw = image::open(&path).unwrap().into_rgb16().into_raw();
+            write_image(&path, &back, &got).unwrap();
+            assert_eq!(image::open(&path).unwrap().into_rgb16().into_raw(), raw);
+        }
+        // Linear: a code is just the value scaled.
+        let path = dir.path().join("lin.png");
+        image::ImageBuffer::<image::Rgb<u16>, _>::from_raw(1, 1, vec![0u16, 32768, 65535])
+            .unwrap()
+            .save(&path)
+            .unwrap();
+        let (lin, _) = read_image(&path, Encoding::Linear).unwrap();
+        assert_eq!(lin.get(0, 0), [0.0, 32768.0 / 65535.0, 1.0]);
+    }
+
+    #[test]
+    fn jpeg_is_close() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut img = RgbImage::new(32, 24);
+        for y in 0..24 {
+            for x in 0..32 {
+                let v = x as f32 / 31.0;
+                img.set(x, y, [v, v * 0.5, 0.2]);
+            }
+        }
+        let path = dir.path().join("a.jpg");
+        write_image(&path, &img, &info(FileFormat::Jpeg, 8, 3)).unwrap();
+        let (back, got) = read_image(&path, Encoding::Srgb).unwrap();
+        assert_eq!(got, info(FileFormat::Jpeg, 8, 3));
+        let rmse = (img
+            .data
+            .iter()
+            .zip(&back.data)
+            .map(|(a, b)| {
+                let d = crate::srgb::srgb_from_linear(*a) - crate::srgb::srgb_from_linear(*b);
+                d * d
+            })
+            .sum::<f32>()
+            / img.data.len() as f32)
+            .sqrt();
+        assert!(rmse < 0.02, "rmse {rmse}");
+    }
+
+    #[test]
+    fn tiff_8_16_32_round_trips() {
+        let dir = tempfile::tempdir().unwrap();
+        let img = gradient(20, 9);
+        let path = dir.path().join("a.tif");
+        for (depth, tolerance) in [(8u8, 0.0f32), (16, 0.0), (32, 0.0)] {
+            for channels in [1u8, 3, 4] {
+                let i = info(FileFormat::Tiff, depth, channels);
+                write_image(&path, &img, &i).unwrap();
+                let (once, got) = read_image(&path, Encoding::Srgb).unwrap();
+                let expected_channels = if depth == 32 && channels == 1 {
+                    3
+                } else {
+                    channels
+                };
+                assert_eq!(got.bit_depth, depth);
+                assert_eq!(got.channels, expected_channels);
+                assert_eq!(got.format, FileFormat::Tiff);
+                if depth == 32 {
+                    assert_eq!(got.encoding, Encoding::Linear);
+                    if channels != 1 {
+                        assert_eq!(once.data, img.data);
+                    }
+                }
+                // What was read, written and read again is identical (exact in the file's code space).
+                write_image(&path, &once, &got).unwrap();
+                let (twice, _) = read_image(&path, Encoding::Srgb).unwrap();
+                for (a, b) in once.data.iter().zip(&twice.data) {
+                    assert!((a - b).abs() <= tolerance, "depth {depth}: {a} vs {b}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn exr_is_exact() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut img = gradient(13, 7);
+        img.set(0, 0, [12.5, -0.25, 1e-7]);
+        let path = dir.path().join("a.exr");
+        write_exr(&path, &img).unwrap();
+        let (back, got) = read_image(&path, Encoding::Srgb).unwrap();
+        assert_eq!(back, img);
+        assert_eq!(
+            got,
+            ImageInfo {
+                encoding: Encoding::Linear,
+                ..info(FileFormat::Exr, 32, 3)
+            }
+        );
+        assert_eq!(image_dimensions(&path).unwrap(), (13, 7));
+
+        // Half float and grey keep their layout; values within half precision.
+        for (depth, channels) in [(16u8, 3u8), (16, 4), (32, 1), (16, 1)] {
+            let i = ImageInfo {
+                encoding: Encoding::Linear,
+                ..info(FileFormat::Exr, depth, channels)
+            };
+            write_image(&path, &back, &i).unwrap();
+            let (again, got) = read_image(&path, Encoding::Srgb).unwrap();
+            assert_eq!(got, i);
+            for (p, q) in back.data.chunks(3).zip(again.data.chunks(3)) {
+                let expected = if channels == 1 {
+                    [(p[0] + p[1] + p[2]) / 3.0; 3]
+                } else {
+                    [p[0], p[1], p[2]]
+                };
+                for k in 0..3 {
+                    assert!(
+                        (expected[k] - q[k]).abs() <= 1e-3 * expected[k].abs().max(1e-2),
+                        "{expected:?} {q:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn grey_becomes_rgb_and_is_written_as_grey() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("g.png");
+        let raw: Vec<u8> = (0..64).map(|i| (i * 4) as u8).collect();
+        image::GrayImage::from_raw(8, 8, raw.clone())
+            .unwrap()
+            .save(&path)
+            .unwrap();
+        let (img, got) = read_image(&path, Encoding::Srgb).unwrap();
+        assert_eq!(got, info(FileFormat::Png, 8, 1));
+        let [r, g, b] = img.get(3, 0);
+        assert_eq!((r, g), (b, b));
+        assert_eq!(r, linear_from_srgb8(12));
+        write_image(&path, &img, &got).unwrap();
+        assert!(matches!(
+            image::open(&path).unwrap(),
+            DynamicImage::ImageLuma8(_)
+        ));
+        assert_eq!(image::open(&path).unwrap().into_luma8().into_raw(), raw);
+
+        // Grey + alpha: alpha dropped on read, written back opaque.
+        let la: Vec<u8> = (0..16).flat_map(|i| [i as u8 * 10, 7]).collect();
+        image::ImageBuffer::<image::LumaA<u8>, _>::from_raw(4, 4, la)
+            .unwrap()
+            .save(&path)
+            .unwrap();
+        let (img, got) = read_image(&path, Encoding::Srgb).unwrap();
+        assert_eq!(got.channels, 2);
+        write_image(&path, &img, &got).unwrap();
+        let back = image::open(&path).unwrap().into_luma_alpha8().into_raw();
+        assert!(back
+            .chunks(2)
+            .enumerate()
+            .all(|(i, p)| p == [i as u8 * 10, 255]));
+    }
+
+    #[test]
+    fn rgba_alpha_is_dropped_and_written_opaque() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.png");
+        image::RgbaImage::from_raw(1, 2, vec![10, 20, 30, 0, 40, 50, 60, 128])
+            .unwrap()
+            .save(&path)
+            .unwrap();
+        let (img, got) = read_image(&path, Encoding::Srgb).unwrap();
+        assert_eq!(got.channels, 4);
+        assert_eq!(
+            img.get(0, 1),
+            [
+                linear_from_srgb8(40),
+                linear_from_srgb8(50),
+                linear_from_srgb8(60)
+            ]
+        );
+        write_image(&path, &img, &got).unwrap();
+        assert_eq!(
+            image::open(&path).unwrap().into_rgba8().into_raw(),
+            vec![10, 20, 30, 255, 40, 50, 60, 255]
+        );
+    }
+
+    #[test]
+    fn integer_outputs_clamp_and_round() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.png");
+        let img = RgbImage {
+            width: 2,
+            height: 1,
+            data: vec![-1.0, 5.0, f32::NAN, 0.5, 0.0, 1.0],
+        };
+        write_image(&path, &img, &info(FileFormat::Png, 8, 3)).unwrap();
+        let raw = image::open(&path).unwrap().into_rgb8().into_raw();
+        assert_eq!(raw, vec![0, 255, 0, srgb8_from_linear(0.5), 0, 255]);
+        assert_eq!(srgb8_from_linear(0.5), 188);
+    }
+
+    #[test]
+    fn corrupt_and_missing_files_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("full.png");
+        write_image(&path, &gradient(64, 64), &info(FileFormat::Png, 8, 3)).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        for (name, cut) in [
+            ("trunc.png", bytes.len() / 2),
+            ("header.png", 20),
+            ("magic.png", 4),
+        ] {
+            let p = dir.path().join(name);
+            std::fs::write(&p, &bytes[..cut]).unwrap();
+            let msg = err_text(read_image(&p, Encoding::Srgb));
+            assert!(msg.contains(name), "{msg}");
+        }
+        let p = dir.path().join("empty.exr");
+        std::fs::write(&p, EXR_MAGIC).unwrap();
+        assert!(err_text(read_image(&p, Encoding::Srgb)).contains("empty.exr"));
+        let p = dir.path().join("text.png");
+        std::fs::write(&p, b"hello, not an image").unwrap();
+        let msg = err_text(read_image(&p, Encoding::Srgb));
+        assert!(
+            msg.contains("text.png") && msg.contains("not a PNG"),
+            "{msg}"
+        );
+
+        let missing = dir.path().join("missing.jpg");
+        let err = read_image(&missing, Encoding::Srgb).unwrap_err();
+        assert!(matches!(err, Error::Io { .. }));
+        assert!(err.to_string().contains("missing.jpg"));
+        assert!(matches!(
+            image_dimensions(&missing).unwrap_err(),
+            Error::Io { .. }
+        ));
+    }
+
+    #[test]
+    fn size_mismatch_message() {
+        let img = RgbImage::new(640, 480);
+        assert!(check_size("x.png", &img, 640, 480).is_ok());
+        let msg = err_text(check_size("images/x.png", &img, 600, 800));
+        assert!(msg.contains("images/x.png"), "{msg}");
+        assert!(
+            msg.contains("image is 640x480 but its camera says 600x800"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn bad_write_requests_are_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("w.png");
+        let mut img = RgbImage::new(2, 2);
+        assert!(
+            err_text(write_image(&path, &img, &info(FileFormat::Png, 32, 3))).contains("w.png")
+        );
+        assert!(
+            err_text(write_image(&path, &img, &info(FileFormat::Png, 12, 3))).contains("12 bits")
+        );
+        img.data.pop();
+        assert!(
+            err_text(write_image(&path, &img, &info(FileFormat::Png, 8, 3))).contains("11 values")
+        );
+        assert!(err_text(write_exr(&path, &img)).contains("11 values"));
+    }
+
+    #[test]
+    fn extension_names_format() {
+        assert_eq!(
+            FileFormat::from_extension("a/b.JPG"),
+            Some(FileFormat::Jpeg)
+        );
+        assert_eq!(FileFormat::from_extension("b.tiff"), Some(FileFormat::Tiff));
+        assert_eq!(FileFormat::from_extension("b.exr"), Some(FileFormat::Exr));
+        assert_eq!(FileFormat::from_extension("b.bmp"), None);
+        assert_eq!(FileFormat::from_extension("noext"), None);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// Any 8-bit RGB PNG read and written back gives the same codes.
+        #[test]
+        fn png8_codes_survive((w, h, raw) in (1u32..9, 1u32..9).prop_flat_map(|(w, h)| {
+            (Just(w), Just(h), prop::collection::vec(any::<u8>(), (3 * w * h) as usize))
+        })) {
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("p.png");
+            image::RgbImage::from_raw(w, h, raw.clone()).unwrap().save(&path).unwrap();
+            let (img, got) = read_image(&path, Encoding::Srgb).unwrap();
+            write_image(&path, &img, &got).unwrap();
+            prop_assert_eq!(image::open(&path).unwrap().into_rgb8().into_raw(), raw);
+        }
+
+        /// Flipped bytes in a PNG never panic the reader.
+        #[test]
+        fn corrupt_png_never_panics(flips in prop::collection::vec((any::<prop::sample::Index>(), 1u8..), 1..6)) {
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("f.png");
+            write_image(&path, &gradient(9, 5), &info(FileFormat::Png, 16, 3)).unwrap();
+            let mut bytes = std::fs::read(&path).unwrap();
+            for (at, x) in flips {
+                let i = at.index(bytes.len());
+                bytes[i] ^= x;
+            }
+            std::fs::write(&path, &bytes).unwrap();
+            if let Ok((img, _)) = read_image(&path, Encoding::Srgb) {
+                prop_assert_eq!(img.data.len(), 3 * img.pixel_count());
+            }
+        }
+    }
+}
