@@ -9,8 +9,11 @@
 
 pub mod camera;
 pub mod error;
+pub mod image_file;
+pub mod mesh;
 pub mod pose;
 pub mod sparse;
+pub mod srgb;
 pub mod workspace;
 
 pub use camera::{Camera, CameraModel};
@@ -22,3 +25,9 @@ pub use sparse::{
     RigSensor, SensorId, SensorType, SparseFormat, TextDialect, TrackElement,
 };
 pub use workspace::{Layout, Workspace, WorkspaceOverrides};
+pub use image_file::{
+    check_size, image_dimensions, read_image, write_exr, write_image, Encoding, FileFormat,
+    ImageInfo, RgbImage,
+};
+pub use mesh::{read_ply, write_ply, Mesh};
+pub use srgb::{linear_from_srgb, srgb_from_linear};
