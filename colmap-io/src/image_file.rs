@@ -689,15 +689,17 @@ fn write_exr_channels(path: &Path, image: &RgbImage, half: bool, channels: u8) -
 
 /// An error unless `image` is `width x height`, the size its camera in the sparse model declares.
 pub fn check_size(path: impl AsRef<Path>, image: &RgbImage, width: u64, height: u64) -> Result<()> {
-    if u64::from(image.width) == width && u64::from(image.height) == height {
+    check_dimensions(path, (image.width, image.height), width, height)
+}
+
+/// Checks that an image of `dims` (width, height) matches its camera's `width` × `height`.
+pub fn check_dimensions(path: impl AsRef<Path>, dims: (u32, u32), width: u64, height: u64) -> Result<()> {
+    if u64::from(dims.0) == width && u64::from(dims.1) == height {
         Ok(())
     } else {
         Err(Error::image(
             path,
-            format!(
-                "image is {}x{} but its camera says {width}x{height}",
-                image.width, image.height
-            ),
+            format!("image is {}x{} but its camera says {width}x{height}", dims.0, dims.1),
         ))
     }
 }

@@ -26,7 +26,7 @@ pub use sparse::{
 };
 pub use workspace::{Layout, Workspace, WorkspaceOverrides};
 pub use image_file::{
-    check_size, image_dimensions, read_image, write_exr, write_image, Encoding, FileFormat,
+    check_dimensions, check_size, image_dimensions, read_image, write_exr, write_image, Encoding, FileFormat,
     ImageInfo, RgbImage,
 };
 pub use mesh::{read_ply, write_ply, Mesh};

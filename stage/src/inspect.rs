@@ -12,6 +12,10 @@ use crate::cli::InspectArgs;
 pub fn run(args: &InspectArgs, quiet: bool) -> Result<()> {
     let ws = Workspace::discover(&args.ws.workspace, &args.ws.overrides())?;
     let report = inspect_workspace(&ws)?;
+    if args.check_images {
+        let (rec, _) = read_reconstruction(&ws.sparse_dir)?;
+        check_images(&ws, &rec)?;
+    }
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else if !quiet {
@@ -55,6 +59,27 @@ pub fn inspect_workspace(ws: &Workspace) -> Result<Value> {
         "database": database,
         "mesh": mesh,
     }))
+}
+
+/// Every image of the model exists under the image folder and has its camera's size (header only, no decode).
+fn check_images(ws: &Workspace, rec: &Reconstruction) -> Result<()> {
+    for im in &rec.images {
+        let path = ws.images_dir.join(&im.name);
+        if !path.is_file() {
+            anyhow::bail!(
+                "{}: image file does not exist (image {} of the model, looked for under the images folder {})",
+                path.display(),
+                im.image_id,
+                ws.images_dir.display()
+            );
+        }
+        let cam = rec
+            .camera(im.camera_id)
+            .with_context(|| format!("image {} refers to camera {}, which the model lacks", im.name, im.camera_id))?;
+        colmap_io::check_dimensions(&path, colmap_io::image_dimensions(&path)?, cam.width, cam.height)?;
+    }
+    tracing::info!("all {} images exist and match their cameras' sizes", rec.images.len());
+    Ok(())
 }
 
 fn cameras_json(rec: &Reconstruction) -> Value {
