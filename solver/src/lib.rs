@@ -1,6 +1,8 @@
 //! `hlr-solver`: the multi-view highlight-removal method of the paper, on plain structs from `colmap-io`.
 //!
-//! Owns: spherical harmonics, the rasterizer, reflection models, energies and their gradients, optimisers,
 //! the two-stage pipeline, the single-image baselines and the evaluation metrics.
 //!
 //! Never does: file access of any kind. Cameras, meshes and images come in and go out as structs.
+
+/// Real spherical harmonics of order 2: lighting radiance, Lambertian shading, sphere directions.
+pub mod sh;
