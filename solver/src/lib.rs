@@ -1,5 +1,6 @@
 //! `hlr-solver`: the multi-view highlight-removal method of the paper, on plain structs from `colmap-io`.
 //!
+//! Owns: spherical harmonics, the rasterizer, reflection models, energies and their gradients, optimisers,
 //! the two-stage pipeline, the single-image baselines and the evaluation metrics.
 //!
 //! Never does: file access of any kind. Cameras, meshes and images come in and go out as structs.

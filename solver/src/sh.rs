@@ -141,14 +141,10 @@ mod tests {
                 }
             }
         }
-        for i in 0..SH_COUNT {
-            for j in 0..SH_COUNT {
+        for (i, row) in gram.iter().enumerate() {
+            for (j, g) in row.iter().enumerate() {
                 let expect = if i == j { 1.0 } else { 0.0 };
-                assert!(
-                    (gram[i][j] - expect).abs() < 1e-3,
-                    "<Y{i},Y{j}> = {}",
-                    gram[i][j]
-                );
+                assert!((g - expect).abs() < 1e-3, "<Y{i},Y{j}> = {g}");
             }
         }
     }
