@@ -5,5 +5,7 @@
 //!
 //! Never does: file access of any kind. Cameras, meshes and images come in and go out as structs.
 
+/// Per-view rasterizer: visible triangle, perspective-correct barycentric weights and depth per pixel.
+pub mod raster;
 /// Real spherical harmonics of order 2: lighting radiance, Lambertian shading, sphere directions.
 pub mod sh;
