@@ -836,7 +836,7 @@ mod tests {
         counts
     }
 
-    /// Convex hull (counter-clockwise in y-up terms = clockwise in pixel terms, whichever) by monotone chain.
+    /// Convex hull by monotone chain, interior to the left of each edge.
     fn convex_hull(mut p: Vec<[f64; 2]>) -> Vec<[f64; 2]> {
         p.sort_by(|a, b| a.partial_cmp(b).unwrap());
         let turn = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
@@ -1509,17 +1509,20 @@ mod tests {
     #[test]
     #[ignore]
     fn timing_24_megapixels_1m_triangles() {
-        let cam = pinhole(6000, 4000, 5000.0);
         let (v, faces) = icosphere(8); // 1.3M triangles
         let t = [0.0, 0.0, 2.6];
-        let start = std::time::Instant::now();
-        let raster =
-            raster_from_mesh(&cam, &IDENTITY, &t, &v, &faces, &RasterOptions::default()).unwrap();
-        eprintln!(
-            "{} faces, {} covered pixels in {:?}",
-            faces.len(),
-            raster.covered_count(),
-            start.elapsed()
-        );
+        for cam in [pinhole(6000, 4000, 5000.0), opencv(6000, 4000, 5000.0)] {
+            let start = std::time::Instant::now();
+            let raster =
+                raster_from_mesh(&cam, &IDENTITY, &t, &v, &faces, &RasterOptions::default())
+                    .unwrap();
+            eprintln!(
+                "{}: {} faces, {} covered pixels in {:?}",
+                cam.model,
+                faces.len(),
+                raster.covered_count(),
+                start.elapsed()
+            );
+        }
     }
 }
