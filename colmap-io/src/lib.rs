@@ -8,7 +8,13 @@
 //! `hlr-stage`), or any write into a folder the caller did not name.
 
 pub mod camera;
+pub mod database;
 pub mod error;
 
 pub use camera::{Camera, CameraModel};
+pub use database::{
+    image_ids_from_pair_id, pair_id_from_image_ids, Database, DatabaseSchema, DatabaseWriter,
+    DbFrame, DbFrameData, DbImage, DbImagePrior, DbRig, DbRigSensor, Descriptors, Keypoints,
+    PairMatches, PosePrior, TwoViewGeometry,
+};
 pub use error::{Error, Result};
