@@ -8,6 +8,7 @@
 //! `hlr-stage`), or any write into a folder the caller did not name.
 
 pub mod camera;
+pub mod database;
 pub mod error;
 pub mod image_file;
 pub mod mesh;
@@ -17,6 +18,11 @@ pub mod srgb;
 pub mod workspace;
 
 pub use camera::{Camera, CameraModel};
+pub use database::{
+    image_ids_from_pair_id, pair_id_from_image_ids, Database, DatabaseSchema, DatabaseWriter,
+    DbFrame, DbFrameData, DbImage, DbImagePrior, DbRig, DbRigSensor, Descriptors, Keypoints,
+    PairMatches, PosePrior, TwoViewGeometry,
+};
 pub use error::{Error, Result};
 pub use pose::Rigid3;
 pub use sparse::{
