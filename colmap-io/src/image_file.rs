@@ -693,13 +693,21 @@ pub fn check_size(path: impl AsRef<Path>, image: &RgbImage, width: u64, height: 
 }
 
 /// Checks that an image of `dims` (width, height) matches its camera's `width` × `height`.
-pub fn check_dimensions(path: impl AsRef<Path>, dims: (u32, u32), width: u64, height: u64) -> Result<()> {
+pub fn check_dimensions(
+    path: impl AsRef<Path>,
+    dims: (u32, u32),
+    width: u64,
+    height: u64,
+) -> Result<()> {
     if u64::from(dims.0) == width && u64::from(dims.1) == height {
         Ok(())
     } else {
         Err(Error::image(
             path,
-            format!("image is {}x{} but its camera says {width}x{height}", dims.0, dims.1),
+            format!(
+                "image is {}x{} but its camera says {width}x{height}",
+                dims.0, dims.1
+            ),
         ))
     }
 }

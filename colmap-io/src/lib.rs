@@ -24,16 +24,16 @@ pub use database::{
     PairMatches, PosePrior, TwoViewGeometry,
 };
 pub use error::{Error, Result};
+pub use image_file::{
+    check_dimensions, check_size, image_dimensions, read_image, write_exr, write_image, Encoding,
+    FileFormat, ImageInfo, RgbImage,
+};
+pub use mesh::{read_ply, write_ply, Mesh};
 pub use pose::Rigid3;
 pub use sparse::{
     detect_format, detect_text_dialect, read_binary, read_reconstruction, read_text, write_binary,
     write_text, write_text_dialect, DataId, Frame, Image, Point2D, Point3D, Reconstruction, Rig,
     RigSensor, SensorId, SensorType, SparseFormat, TextDialect, TrackElement,
 };
-pub use workspace::{Layout, Workspace, WorkspaceOverrides};
-pub use image_file::{
-    check_dimensions, check_size, image_dimensions, read_image, write_exr, write_image, Encoding, FileFormat,
-    ImageInfo, RgbImage,
-};
-pub use mesh::{read_ply, write_ply, Mesh};
 pub use srgb::{linear_from_srgb, srgb_from_linear};
+pub use workspace::{Layout, Workspace, WorkspaceOverrides};

@@ -104,7 +104,7 @@ fn largest_model(models: &[PathBuf]) -> Option<PathBuf> {
                 .max()
                 .unwrap_or(0);
             // Ties go to the lowest number: max_by_key keeps the last maximum, so negate the order.
-            (size, std::cmp::Reverse(d.clone()))
+            (size, std::cmp::Reverse(d.to_path_buf()))
         })
         .cloned()
 }

@@ -73,12 +73,23 @@ fn check_images(ws: &Workspace, rec: &Reconstruction) -> Result<()> {
                 ws.images_dir.display()
             );
         }
-        let cam = rec
-            .camera(im.camera_id)
-            .with_context(|| format!("image {} refers to camera {}, which the model lacks", im.name, im.camera_id))?;
-        colmap_io::check_dimensions(&path, colmap_io::image_dimensions(&path)?, cam.width, cam.height)?;
+        let cam = rec.camera(im.camera_id).with_context(|| {
+            format!(
+                "image {} refers to camera {}, which the model lacks",
+                im.name, im.camera_id
+            )
+        })?;
+        colmap_io::check_dimensions(
+            &path,
+            colmap_io::image_dimensions(&path)?,
+            cam.width,
+            cam.height,
+        )?;
     }
-    tracing::info!("all {} images exist and match their cameras' sizes", rec.images.len());
+    tracing::info!(
+        "all {} images exist and match their cameras' sizes",
+        rec.images.len()
+    );
     Ok(())
 }
 
