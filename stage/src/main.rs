@@ -6,6 +6,7 @@
 mod cli;
 mod convert;
 mod inspect;
+mod output;
 
 use anyhow::Result;
 use clap::Parser;
