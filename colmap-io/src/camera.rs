@@ -32,37 +32,86 @@ pub enum CameraModel {
 
 /// (model, COLMAP name, parameter names in COLMAP's order).
 const MODELS: [(CameraModel, &str, &[&str]); 18] = [
-    (CameraModel::SimplePinhole, "SIMPLE_PINHOLE", &["f", "cx", "cy"]),
+    (
+        CameraModel::SimplePinhole,
+        "SIMPLE_PINHOLE",
+        &["f", "cx", "cy"],
+    ),
     (CameraModel::Pinhole, "PINHOLE", &["fx", "fy", "cx", "cy"]),
-    (CameraModel::SimpleRadial, "SIMPLE_RADIAL", &["f", "cx", "cy", "k"]),
-    (CameraModel::Radial, "RADIAL", &["f", "cx", "cy", "k1", "k2"]),
-    (CameraModel::OpenCv, "OPENCV", &["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"]),
-    (CameraModel::OpenCvFisheye, "OPENCV_FISHEYE", &["fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"]),
+    (
+        CameraModel::SimpleRadial,
+        "SIMPLE_RADIAL",
+        &["f", "cx", "cy", "k"],
+    ),
+    (
+        CameraModel::Radial,
+        "RADIAL",
+        &["f", "cx", "cy", "k1", "k2"],
+    ),
+    (
+        CameraModel::OpenCv,
+        "OPENCV",
+        &["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"],
+    ),
+    (
+        CameraModel::OpenCvFisheye,
+        "OPENCV_FISHEYE",
+        &["fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"],
+    ),
     (
         CameraModel::FullOpenCv,
         "FULL_OPENCV",
-        &["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"],
+        &[
+            "fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6",
+        ],
     ),
     (CameraModel::Fov, "FOV", &["fx", "fy", "cx", "cy", "omega"]),
-    (CameraModel::SimpleRadialFisheye, "SIMPLE_RADIAL_FISHEYE", &["f", "cx", "cy", "k"]),
-    (CameraModel::RadialFisheye, "RADIAL_FISHEYE", &["f", "cx", "cy", "k1", "k2"]),
+    (
+        CameraModel::SimpleRadialFisheye,
+        "SIMPLE_RADIAL_FISHEYE",
+        &["f", "cx", "cy", "k"],
+    ),
+    (
+        CameraModel::RadialFisheye,
+        "RADIAL_FISHEYE",
+        &["f", "cx", "cy", "k1", "k2"],
+    ),
     (
         CameraModel::ThinPrismFisheye,
         "THIN_PRISM_FISHEYE",
-        &["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "sx1", "sy1"],
+        &[
+            "fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "sx1", "sy1",
+        ],
     ),
     (
         CameraModel::RadTanThinPrismFisheye,
         "RAD_TAN_THIN_PRISM_FISHEYE",
         &[
-            "fx", "fy", "cx", "cy", "k0", "k1", "k2", "k3", "k4", "k5", "p0", "p1", "s0", "s1", "s2", "s3",
+            "fx", "fy", "cx", "cy", "k0", "k1", "k2", "k3", "k4", "k5", "p0", "p1", "s0", "s1",
+            "s2", "s3",
         ],
     ),
-    (CameraModel::SimpleDivision, "SIMPLE_DIVISION", &["f", "cx", "cy", "k"]),
-    (CameraModel::Division, "DIVISION", &["fx", "fy", "cx", "cy", "k"]),
-    (CameraModel::SimpleFisheye, "SIMPLE_FISHEYE", &["f", "cx", "cy"]),
+    (
+        CameraModel::SimpleDivision,
+        "SIMPLE_DIVISION",
+        &["f", "cx", "cy", "k"],
+    ),
+    (
+        CameraModel::Division,
+        "DIVISION",
+        &["fx", "fy", "cx", "cy", "k"],
+    ),
+    (
+        CameraModel::SimpleFisheye,
+        "SIMPLE_FISHEYE",
+        &["f", "cx", "cy"],
+    ),
     (CameraModel::Fisheye, "FISHEYE", &["fx", "fy", "cx", "cy"]),
-    (CameraModel::Eucm, "EUCM", &["fx", "fy", "cx", "cy", "alpha", "beta"]),
+    (
+        CameraModel::Eucm,
+        "EUCM",
+        &["fx", "fy", "cx", "cy", "alpha", "beta"],
+    ),
     (CameraModel::Equirectangular, "EQUIRECTANGULAR", &["w", "h"]),
 ];
 
@@ -140,6 +189,9 @@ mod tests {
         assert_eq!(CameraModel::OpenCv.num_params(), 8);
         assert_eq!(CameraModel::FullOpenCv.num_params(), 12);
         assert_eq!(CameraModel::RadTanThinPrismFisheye.num_params(), 16);
-        assert_eq!(CameraModel::from_name("SIMPLE_RADIAL"), Some(CameraModel::SimpleRadial));
+        assert_eq!(
+            CameraModel::from_name("SIMPLE_RADIAL"),
+            Some(CameraModel::SimpleRadial)
+        );
     }
 }

@@ -47,19 +47,31 @@ pub type Result<T> = std::result::Result<T, Error>;
 impl Error {
     /// An I/O error on `path`.
     pub fn io(path: impl AsRef<Path>, source: std::io::Error) -> Self {
-        Error::Io { path: path.as_ref().to_path_buf(), source }
+        Error::Io {
+            path: path.as_ref().to_path_buf(),
+            source,
+        }
     }
     /// A format error on `path`.
     pub fn format(path: impl AsRef<Path>, msg: impl Into<String>) -> Self {
-        Error::Format { path: path.as_ref().to_path_buf(), msg: msg.into() }
+        Error::Format {
+            path: path.as_ref().to_path_buf(),
+            msg: msg.into(),
+        }
     }
     /// A database error on `path`.
     pub fn database(path: impl AsRef<Path>, source: rusqlite::Error) -> Self {
-        Error::Database { path: path.as_ref().to_path_buf(), source }
+        Error::Database {
+            path: path.as_ref().to_path_buf(),
+            source,
+        }
     }
     /// An image error on `path`.
     pub fn image(path: impl AsRef<Path>, msg: impl Into<String>) -> Self {
-        Error::Image { path: path.as_ref().to_path_buf(), msg: msg.into() }
+        Error::Image {
+            path: path.as_ref().to_path_buf(),
+            msg: msg.into(),
+        }
     }
     /// The file this error is about.
     pub fn path(&self) -> &Path {

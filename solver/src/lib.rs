@@ -4,3 +4,6 @@
 //! the two-stage pipeline, the single-image baselines and the evaluation metrics.
 //!
 //! Never does: file access of any kind. Cameras, meshes and images come in and go out as structs.
+
+/// Evaluation metrics: per-view RMSE and SSIM (Wang et al. 2004, as scikit-image), SD/RSD across views.
+pub mod metrics;
