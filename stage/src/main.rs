@@ -1,3 +1,5 @@
 //! `hlr`: the highlight-removal stage for COLMAP workspaces.
 
+mod synth;
+
 fn main() {}

@@ -1,0 +1,16 @@
+//! `hlr synth`: synthetic studio captures of a face with ground truth (what cross-polarisation gives in
+//! the paper's lab set), built to reproduce the situation the design says the method meets: a mesh
+//! coarser than the pixels and dented under the highlights, skin texture finer than the mesh, and a
+//! specular lobe that is not the solver's model.
+//!
+//! Pure generation, no file I/O: `head` (true mesh, rough reconstruction-like mesh), `skin` (albedo and
+//! specular maps), `lighting` (SH environment, chromaticity, lights), `specular` (GGX lobe), `capture`
+//! (camera arc, COLMAP poses and intrinsics), `render` (shading, sensor noise, highlight sites), on a
+//! seeded `rng` and solid `noise`. All in the head frame described in `head`.
+
+// Nothing calls the generator yet: the `synth` subcommand wires it to the rasterizer and the writers.
+#![allow(dead_code)]
+pub mod head;
+pub mod noise;
+pub mod rng;
+pub mod vec3;
