@@ -11,6 +11,9 @@
 // Nothing calls the generator yet: the `synth` subcommand wires it to the rasterizer and the writers.
 #![allow(dead_code)]
 pub mod head;
+pub mod lighting;
 pub mod noise;
 pub mod rng;
+pub mod skin;
+pub mod specular;
 pub mod vec3;
