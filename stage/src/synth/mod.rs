@@ -10,9 +10,12 @@
 
 // Nothing calls the generator yet: the `synth` subcommand wires it to the rasterizer and the writers.
 #![allow(dead_code)]
+
+pub mod capture;
 pub mod head;
 pub mod lighting;
 pub mod noise;
+pub mod render;
 pub mod rng;
 pub mod skin;
 pub mod specular;
