@@ -5,6 +5,8 @@
 //!
 //! Never does: file access of any kind. Cameras, meshes and images come in and go out as structs.
 
+/// Evaluation metrics: per-view RMSE and SSIM (Wang et al. 2004, as scikit-image), SD/RSD across views.
+pub mod metrics;
 /// Per-view rasterizer: visible triangle, perspective-correct barycentric weights and depth per pixel.
 pub mod raster;
 /// Real spherical harmonics of order 2: lighting radiance, Lambertian shading, sphere directions.

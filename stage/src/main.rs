@@ -7,6 +7,7 @@ mod cli;
 mod convert;
 mod inspect;
 mod output;
+mod synth;
 
 use anyhow::Result;
 use clap::Parser;
