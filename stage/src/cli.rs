@@ -26,6 +26,92 @@ pub enum Command {
     Inspect(InspectArgs),
     /// Rewrite a sparse model in binary or text (like `colmap model_converter`).
     Convert(ConvertArgs),
+    /// Make a synthetic multi-view face capture with ground truth, as a COLMAP workspace.
+    Synth(SynthArgs),
+    /// Score predicted highlight-free images against ground truth (RMSE x100, SSIM; SD and RSD across views).
+    Eval(EvalArgs),
+}
+
+/// `hlr synth`.
+#[derive(Debug, Args, Clone)]
+pub struct SynthArgs {
+    /// The workspace folder to create.
+    #[arg(long, visible_alias = "output_path", value_name = "DIR")]
+    pub out: PathBuf,
+    /// Number of views on the arc.
+    #[arg(long, default_value_t = 12)]
+    pub views: usize,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 600)]
+    pub width: u32,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 800)]
+    pub height: u32,
+    /// Seed of everything random (head shape, skin, lights, noise).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// The yaw span of the camera arc in degrees.
+    #[arg(long, default_value_t = 120.0)]
+    pub arc_deg: f64,
+    /// The light's chromaticity: warm, cool, white or R,G,B.
+    #[arg(long, default_value = "warm")]
+    pub light_color: String,
+    /// RMS of the low-frequency noise on the rough mesh, in metres.
+    #[arg(long, default_value_t = 0.0008)]
+    pub mesh_noise: f64,
+    /// Target covered pixels per rough-mesh vertex per view (sets the rough mesh's vertex count).
+    #[arg(long, conflicts_with = "rough_vertices")]
+    pub pixels_per_vertex: Option<f64>,
+    /// The rough mesh's vertex count (default: about 17 covered pixels per vertex per view, as a Poisson mesh).
+    #[arg(long)]
+    pub rough_vertices: Option<usize>,
+    /// Triangles of the true head mesh.
+    #[arg(long, default_value_t = 60000)]
+    pub triangles: usize,
+    /// The camera model of the capture.
+    #[arg(long, value_enum, default_value_t = SynthCameraModel::SimpleRadial)]
+    pub camera_model: SynthCameraModel,
+    /// The COLMAP version whose files to write.
+    #[arg(long, value_enum, default_value_t = SynthFormat::Colmap38)]
+    pub format: SynthFormat,
+    /// Replace an existing output folder.
+    #[arg(long)]
+    pub overwrite: bool,
+}
+
+/// `--camera-model` of `hlr synth`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SynthCameraModel {
+    /// No distortion.
+    Pinhole,
+    /// One radial distortion coefficient.
+    SimpleRadial,
+}
+
+/// `--format` of `hlr synth`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SynthFormat {
+    /// COLMAP 3.8: no rigs/frames, the 3.8 database schema.
+    Colmap38,
+    /// COLMAP 4.x: rigs.bin and frames.bin, the 4.x database schema.
+    Colmap4,
+}
+
+/// `hlr eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// The predicted images: a folder of images, an `hlr run` output, or a workspace (its `images/`).
+    #[arg(long, value_name = "DIR")]
+    pub pred: PathBuf,
+    /// The ground-truth diffuse images, or a `ground_truth/` folder holding `diffuse/`, `mask/`, `specular/`.
+    #[arg(long, value_name = "DIR")]
+    pub gt: PathBuf,
+    /// Masks (white = measured); default: `mask/` beside the ground truth where it exists.
+    #[arg(long, value_name = "DIR")]
+    pub mask: Option<PathBuf>,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `hlr convert`.

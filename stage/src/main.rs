@@ -5,6 +5,7 @@
 
 mod cli;
 mod convert;
+mod eval;
 mod inspect;
 mod output;
 mod synth;
@@ -30,6 +31,8 @@ fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Inspect(args) => inspect::run(&args, cli.quiet),
         Command::Convert(args) => convert::run(&args),
+        Command::Eval(args) => eval::run(&args),
+        Command::Synth(_) => anyhow::bail!("hlr synth is not wired yet"),
     }
 }
 

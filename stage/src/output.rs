@@ -18,7 +18,10 @@ pub struct AtomicOutput {
 
 /// The sibling folder a run writes into before its output is complete.
 pub fn partial_dir_of(final_dir: &Path) -> PathBuf {
-    let mut name = final_dir.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+    let mut name = final_dir
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
     name.push(".partial");
     final_dir.with_file_name(name)
 }
@@ -36,7 +39,9 @@ pub fn checked_relative(rel: &str) -> Result<&Path> {
     for c in p.components() {
         match c {
             Component::Normal(_) | Component::CurDir => {}
-            Component::ParentDir => bail!("file name {rel:?} contains '..': refusing to write outside the output folder"),
+            Component::ParentDir => bail!(
+                "file name {rel:?} contains '..': refusing to write outside the output folder"
+            ),
             Component::RootDir | Component::Prefix(_) => {
                 bail!("file name {rel:?} is absolute: refusing to write outside the output folder")
             }
@@ -50,19 +55,31 @@ impl AtomicOutput {
     /// a killed run is removed.
     pub fn begin(final_dir: &Path, overwrite: bool) -> Result<AtomicOutput> {
         if final_dir.exists() && !overwrite {
-            bail!("{}: output folder already exists (pass --overwrite to replace it)", final_dir.display());
+            bail!(
+                "{}: output folder already exists (pass --overwrite to replace it)",
+                final_dir.display()
+            );
         }
         if let Some(parent) = final_dir.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("creating {}", parent.display()))?;
         }
         let partial_dir = partial_dir_of(final_dir);
         if partial_dir.exists() {
-            tracing::info!("removing {} left by an interrupted run", partial_dir.display());
+            tracing::info!(
+                "removing {} left by an interrupted run",
+                partial_dir.display()
+            );
             std::fs::remove_dir_all(&partial_dir)
                 .with_context(|| format!("removing the stale {}", partial_dir.display()))?;
         }
-        std::fs::create_dir(&partial_dir).with_context(|| format!("creating {}", partial_dir.display()))?;
-        Ok(AtomicOutput { final_dir: final_dir.to_path_buf(), partial_dir, committed: false })
+        std::fs::create_dir(&partial_dir)
+            .with_context(|| format!("creating {}", partial_dir.display()))?;
+        Ok(AtomicOutput {
+            final_dir: final_dir.to_path_buf(),
+            partial_dir,
+            committed: false,
+        })
     }
 
     /// The folder being written (`O.partial`).
@@ -81,15 +98,27 @@ impl AtomicOutput {
         let rel = checked_relative(rel)?;
         let path = self.partial_dir.join(rel);
         if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
-            let real = parent.canonicalize().with_context(|| format!("resolving {}", parent.display()))?;
-            let root = self.partial_dir.canonicalize().with_context(|| format!("resolving {}", self.partial_dir.display()))?;
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("creating {}", parent.display()))?;
+            let real = parent
+                .canonicalize()
+                .with_context(|| format!("resolving {}", parent.display()))?;
+            let root = self
+                .partial_dir
+                .canonicalize()
+                .with_context(|| format!("resolving {}", self.partial_dir.display()))?;
             if !real.starts_with(&root) {
-                bail!("{}: a link leads outside the output folder; refusing to write there", path.display());
+                bail!(
+                    "{}: a link leads outside the output folder; refusing to write there",
+                    path.display()
+                );
             }
         }
         if path.is_symlink() {
-            bail!("{}: is a link; refusing to write through it", path.display());
+            bail!(
+                "{}: is a link; refusing to write through it",
+                path.display()
+            );
         }
         Ok(path)
     }
@@ -97,7 +126,8 @@ impl AtomicOutput {
     /// Copies `src` to `O.partial/<rel>`.
     pub fn copy_in(&self, src: &Path, rel: &str) -> Result<()> {
         let dst = self.file(rel)?;
-        std::fs::copy(src, &dst).with_context(|| format!("copying {} to {}", src.display(), dst.display()))?;
+        std::fs::copy(src, &dst)
+            .with_context(|| format!("copying {} to {}", src.display(), dst.display()))?;
         Ok(())
     }
 
@@ -105,20 +135,35 @@ impl AtomicOutput {
     pub fn commit(mut self) -> Result<PathBuf> {
         sync_dir(&self.partial_dir);
         if self.final_dir.exists() {
-            let mut old_name = self.final_dir.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+            let mut old_name = self
+                .final_dir
+                .file_name()
+                .map(|n| n.to_os_string())
+                .unwrap_or_default();
             old_name.push(".old");
             let old = self.final_dir.with_file_name(old_name);
             if old.exists() {
-                std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
+                std::fs::remove_dir_all(&old)
+                    .with_context(|| format!("removing {}", old.display()))?;
             }
             std::fs::rename(&self.final_dir, &old)
                 .with_context(|| format!("moving the old {} aside", self.final_dir.display()))?;
-            std::fs::rename(&self.partial_dir, &self.final_dir)
-                .with_context(|| format!("renaming {} to {}", self.partial_dir.display(), self.final_dir.display()))?;
+            std::fs::rename(&self.partial_dir, &self.final_dir).with_context(|| {
+                format!(
+                    "renaming {} to {}",
+                    self.partial_dir.display(),
+                    self.final_dir.display()
+                )
+            })?;
             std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
         } else {
-            std::fs::rename(&self.partial_dir, &self.final_dir)
-                .with_context(|| format!("renaming {} to {}", self.partial_dir.display(), self.final_dir.display()))?;
+            std::fs::rename(&self.partial_dir, &self.final_dir).with_context(|| {
+                format!(
+                    "renaming {} to {}",
+                    self.partial_dir.display(),
+                    self.final_dir.display()
+                )
+            })?;
         }
         self.committed = true;
         Ok(self.final_dir.clone())
