@@ -26,6 +26,8 @@ pub enum Command {
     Inspect(InspectArgs),
     /// Rewrite a sparse model in binary or text (like `colmap model_converter`).
     Convert(ConvertArgs),
+    /// Remove the highlights of every image of a workspace; write the cleaned workspace.
+    Run(RunArgs),
     /// Make a synthetic multi-view face capture with ground truth, as a COLMAP workspace.
     Synth(SynthArgs),
     /// Score predicted highlight-free images against ground truth (RMSE x100, SSIM; SD and RSD across views).
@@ -197,4 +199,69 @@ impl WorkspaceArgs {
             database: self.database.clone(),
         }
     }
+}
+
+/// `hlr run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Where the workspace is.
+    #[command(flatten)]
+    pub ws: WorkspaceArgs,
+    /// The output workspace to create (written as OUT.partial, then renamed).
+    #[arg(long, visible_alias = "output_path", value_name = "DIR")]
+    pub out: PathBuf,
+    /// Replace an existing output folder.
+    #[arg(long)]
+    pub overwrite: bool,
+    /// `mirror`: stage 1 only; `dichromatic`: stage 1 then stage 2 (the paper).
+    #[arg(long, value_enum, default_value_t = ModelArg::Dichromatic)]
+    pub model: ModelArg,
+    /// Weight of the non-negativity term E_NN.
+    #[arg(long, default_value_t = 10.0)]
+    pub lambda_nn: f64,
+    /// Weight of the orthogonal-subspace-projection term E_OSP.
+    #[arg(long, default_value_t = 1.0)]
+    pub lambda_osp: f64,
+    /// Leave out E_OSP.
+    #[arg(long)]
+    pub no_osp: bool,
+    /// Leave out E_NN.
+    #[arg(long)]
+    pub no_nn: bool,
+    /// Skip stage 1: stage 2 starts from the initial state.
+    #[arg(long)]
+    pub no_mirror_init: bool,
+    /// Most iterations per stage.
+    #[arg(long, default_value_t = 2000)]
+    pub max_iters: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// How 8/16-bit images are encoded (EXR is always linear).
+    #[arg(long, value_enum, default_value_t = InputEncoding::Srgb)]
+    pub input_encoding: InputEncoding,
+    /// Pixels with a channel at or above this fraction of full scale are left out of the data terms.
+    #[arg(long, default_value_t = 0.98)]
+    pub saturation: f64,
+    /// Print the run's report as JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `--model`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ModelArg {
+    /// Stage 1 only.
+    Mirror,
+    /// Stages 1 and 2.
+    Dichromatic,
+}
+
+/// `--input-encoding`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum InputEncoding {
+    /// sRGB-encoded integer images (cameras' JPEG/PNG).
+    Srgb,
+    /// Linear integer images (raw conversions).
+    Linear,
 }

@@ -8,6 +8,7 @@ mod convert;
 mod eval;
 mod inspect;
 mod output;
+mod run;
 mod synth;
 
 use anyhow::Result;
@@ -32,6 +33,7 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Inspect(args) => inspect::run(&args, cli.quiet),
         Command::Convert(args) => convert::run(&args),
         Command::Eval(args) => eval::run(&args),
+        Command::Run(args) => run::run(&args, cli.quiet),
         Command::Synth(_) => anyhow::bail!("hlr synth is not wired yet"),
     }
 }

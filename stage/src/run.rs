@@ -1,0 +1,487 @@
+//! `hlr run`: read a COLMAP workspace, separate every image, write the highlight-free workspace.
+//!
+//! Output (DESIGN.md, "Outputs"): for the sparse layout `O/images/<name>` (same name, format, bit depth and
+//! size as the input), `O/sparse/0` (the input model, copied) and `O/database.db` (copied); for a dense input
+//! `O/dense/{images,sparse,stereo}` as `image_undistorter` lays them. Beside them `O/hlr/`: `specular/<name>`,
+//! `diffuse-linear/<name>.exr`, `specular-linear/<name>.exr`, `lighting.json`, `albedo.ply`, `report.json`.
+//! The whole folder appears at once (see [`crate::output`]); the input is only read.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use colmap_io::{
+    read_image, read_ply, read_reconstruction, write_exr, write_image, write_ply, Encoding,
+    ImageInfo, Layout, Mesh, Reconstruction, RgbImage, Workspace,
+};
+use hlr_solver::model::ReflectionModel;
+use hlr_solver::pipeline::{separate_with_progress, SceneInput, Separation, Settings, ViewInput};
+use hlr_solver::samples::ImageRef;
+use indicatif::{ProgressBar, ProgressStyle};
+use rayon::prelude::*;
+use serde_json::json;
+
+use crate::cli::{InputEncoding, ModelArg, RunArgs};
+use crate::output::AtomicOutput;
+
+/// One input view, decoded.
+struct LoadedView {
+    /// Index into the reconstruction's images.
+    image_index: usize,
+    /// Linear RGB.
+    rgb: RgbImage,
+    /// How the file was stored, to write the output the same way.
+    info: ImageInfo,
+}
+
+/// Runs `hlr run`.
+pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
+    let t_start = Instant::now();
+    if let Some(n) = args.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("setting --threads")?;
+    }
+    let ws = Workspace::discover(&args.ws.workspace, &args.ws.overrides())?;
+    let (rec, format) = read_reconstruction(&ws.sparse_dir)?;
+    let mesh_path = ws.mesh.clone().ok_or_else(|| ws.missing_mesh_error())?;
+    let mesh = read_ply(&mesh_path)?;
+    if !quiet {
+        eprintln!(
+            "hlr: {} layout: {} images from {}, model {} ({:?}, {} cameras), mesh {} ({} vertices, {} faces)",
+            match ws.layout {
+                Layout::Sparse => "sparse",
+                Layout::Dense => "dense",
+            },
+            rec.images.len(),
+            ws.images_dir.display(),
+            ws.sparse_dir.display(),
+            format,
+            rec.cameras.len(),
+            mesh_path.display(),
+            mesh.vertices.len(),
+            mesh.faces.len()
+        );
+    }
+    if rec.images.is_empty() {
+        bail!("{}: the model has no images", ws.sparse_dir.display());
+    }
+    for im in &rec.images {
+        crate::output::checked_relative(&im.name).with_context(|| {
+            format!(
+                "{}: image {} has an unsafe name",
+                ws.sparse_dir.display(),
+                im.image_id
+            )
+        })?;
+    }
+    let encoding = match args.input_encoding {
+        InputEncoding::Srgb => Encoding::Srgb,
+        InputEncoding::Linear => Encoding::Linear,
+    };
+
+    let t_read = Instant::now();
+    let views = load_views(&ws, &rec, encoding, quiet)?;
+    let read_s = t_read.elapsed().as_secs_f64();
+
+    let colors: Option<Vec<[f32; 3]>> = mesh.colors.as_ref().map(|c| {
+        c.iter()
+            .map(|c| c.map(colmap_io::srgb::linear_from_srgb8))
+            .collect()
+    });
+    let cameras: Vec<&colmap_io::Camera> = views
+        .iter()
+        .map(|v| {
+            let im = &rec.images[v.image_index];
+            rec.camera(im.camera_id).with_context(|| {
+                format!(
+                    "{}: image {} refers to camera {}, which the model lacks",
+                    ws.sparse_dir.display(),
+                    im.name,
+                    im.camera_id
+                )
+            })
+        })
+        .collect::<Result<_>>()?;
+    let input = SceneInput {
+        vertices: &mesh.vertices,
+        faces: &mesh.faces,
+        normals: mesh.normals.as_deref(),
+        colors: colors.as_deref(),
+        views: views
+            .iter()
+            .zip(&cameras)
+            .map(|(v, cam)| {
+                let im = &rec.images[v.image_index];
+                ViewInput {
+                    name: &im.name,
+                    camera: cam,
+                    cam_from_world: im.cam_from_world,
+                    image: ImageRef {
+                        width: v.rgb.width,
+                        height: v.rgb.height,
+                        data: &v.rgb.data,
+                    },
+                    saturated: None,
+                }
+            })
+            .collect(),
+    };
+    let settings = settings_from_args(args, encoding, &views);
+    let t_solve = Instant::now();
+    let bar = progress_bar(
+        quiet,
+        settings.max_iters as u64
+            * if settings.model == ReflectionModel::Mirror {
+                1
+            } else {
+                2
+            },
+    );
+    let mut last_model = None;
+    let sep = separate_with_progress(&input, &settings, &mut |model, it, terms| {
+        if last_model != Some(model) {
+            last_model = Some(model);
+            bar.set_message(format!("stage {}", model_name(model)));
+        }
+        if it % 10 == 0 {
+            bar.set_message(format!(
+                "stage {} it {it} E={:.3e}",
+                model_name(model),
+                terms.total
+            ));
+        }
+        bar.inc(1);
+    })
+    .with_context(|| format!("separating the views of {}", ws.root.display()))?;
+    bar.finish_and_clear();
+    let solve_s = t_solve.elapsed().as_secs_f64();
+    for (v, vs) in views.iter().zip(&sep.views) {
+        if vs.covered == 0 {
+            tracing::warn!(
+                "{}: the mesh covers no pixel of this view; it is copied unchanged",
+                rec.images[v.image_index].name
+            );
+        }
+    }
+
+    let t_write = Instant::now();
+    let out = AtomicOutput::begin(&args.out, args.overwrite)?;
+    write_workspace(&out, &ws, &rec, &views, &sep, &mesh)?;
+    let write_s = t_write.elapsed().as_secs_f64();
+    let total_s = t_start.elapsed().as_secs_f64();
+    let report = report_json(
+        args,
+        &ws,
+        &rec,
+        &views,
+        &sep,
+        &settings,
+        [read_s, solve_s, write_s, total_s],
+    );
+    std::fs::write(
+        out.file("hlr/report.json")?,
+        serde_json::to_string_pretty(&report)?,
+    )
+    .context("writing report.json")?;
+    std::fs::write(
+        out.file("hlr/lighting.json")?,
+        serde_json::to_string_pretty(&lighting_json(&sep))?,
+    )
+    .context("writing lighting.json")?;
+    let final_dir = out.commit()?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else if !quiet {
+        print!(
+            "{}",
+            summary_from(&sep, &final_dir, [read_s, solve_s, write_s, total_s])
+        );
+    }
+    Ok(())
+}
+
+fn model_name(m: ReflectionModel) -> &'static str {
+    match m {
+        ReflectionModel::Mirror => "1 (mirror)",
+        ReflectionModel::Dichromatic => "2 (dichromatic)",
+    }
+}
+
+fn progress_bar(quiet: bool, len: u64) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+/// Decodes every image of the model (in parallel), checking each against its camera's size.
+fn load_views(
+    ws: &Workspace,
+    rec: &Reconstruction,
+    encoding: Encoding,
+    quiet: bool,
+) -> Result<Vec<LoadedView>> {
+    let bar = progress_bar(quiet, rec.images.len() as u64);
+    bar.set_message("reading images");
+    let views = rec
+        .images
+        .par_iter()
+        .enumerate()
+        .map(|(i, im)| {
+            let path = ws.images_dir.join(&im.name);
+            if !path.is_file() {
+                bail!(
+                    "{}: image file does not exist (image {} of the model {}; pass --images if the images are elsewhere)",
+                    path.display(),
+                    im.image_id,
+                    ws.sparse_dir.display()
+                );
+            }
+            let (rgb, info) = read_image(&path, encoding)?;
+            let cam = rec
+                .camera(im.camera_id)
+                .with_context(|| format!("image {} refers to camera {}, which the model lacks", im.name, im.camera_id))?;
+            colmap_io::check_size(&path, &rgb, cam.width, cam.height)?;
+            bar.inc(1);
+            Ok(LoadedView { image_index: i, rgb, info })
+        })
+        .collect::<Result<Vec<_>>>()?;
+    bar.finish_and_clear();
+    Ok(views)
+}
+
+/// The solver's settings from the flags. The saturation level is "0.98 of full scale" of the stored values,
+/// converted to linear for sRGB-encoded integer images.
+fn settings_from_args(args: &RunArgs, encoding: Encoding, views: &[LoadedView]) -> Settings {
+    let integer = views
+        .iter()
+        .all(|v| v.info.format != colmap_io::FileFormat::Exr);
+    let saturation = if integer && encoding == Encoding::Srgb {
+        colmap_io::srgb::linear_from_srgb(args.saturation as f32)
+    } else {
+        args.saturation as f32
+    };
+    Settings {
+        model: match args.model {
+            ModelArg::Mirror => ReflectionModel::Mirror,
+            ModelArg::Dichromatic => ReflectionModel::Dichromatic,
+        },
+        lambda_nn: args.lambda_nn,
+        lambda_osp: args.lambda_osp,
+        no_nn: args.no_nn,
+        no_osp: args.no_osp,
+        no_mirror_init: args.no_mirror_init,
+        max_iters: args.max_iters,
+        saturation,
+        ..Settings::default()
+    }
+}
+
+fn rgb_image(width: u32, height: u32, data: Vec<f32>) -> RgbImage {
+    RgbImage {
+        width,
+        height,
+        data,
+    }
+}
+
+/// Writes the images, the copied model and database, and the `hlr/` extras into the partial output.
+fn write_workspace(
+    out: &AtomicOutput,
+    ws: &Workspace,
+    rec: &Reconstruction,
+    views: &[LoadedView],
+    sep: &Separation,
+    mesh: &Mesh,
+) -> Result<()> {
+    let (images_rel, sparse_rel) = match ws.layout {
+        Layout::Sparse => ("images", "sparse/0"),
+        Layout::Dense => ("dense/images", "dense/sparse"),
+    };
+    views
+        .par_iter()
+        .zip(&sep.views)
+        .enumerate()
+        .try_for_each(|(vi, (v, vs))| -> Result<()> {
+            let name = &rec.images[v.image_index].name;
+            let clean = rgb_image(vs.width, vs.height, vs.highlight_free.clone());
+            write_image(out.file(&format!("{images_rel}/{name}"))?, &clean, &v.info)?;
+            let spec = rgb_image(
+                vs.width,
+                vs.height,
+                sep.specular_image(vi).unwrap_or_default(),
+            );
+            write_image(out.file(&format!("hlr/specular/{name}"))?, &spec, &v.info)?;
+            write_exr(out.file(&format!("hlr/specular-linear/{name}.exr"))?, &spec)?;
+            let diffuse = rgb_image(vs.width, vs.height, vs.diffuse.clone());
+            write_exr(
+                out.file(&format!("hlr/diffuse-linear/{name}.exr"))?,
+                &diffuse,
+            )?;
+            Ok(())
+        })?;
+    copy_model_files(out, &ws.sparse_dir, sparse_rel)?;
+    if let Some(db) = &ws.database {
+        out.copy_in(db, "database.db")?;
+    }
+    if ws.layout == Layout::Dense {
+        copy_stereo_layout(out, ws)?;
+    }
+    let albedo_mesh = Mesh {
+        vertices: mesh.vertices.clone(),
+        normals: mesh.normals.clone(),
+        colors: Some(
+            sep.albedo
+                .iter()
+                .map(|a| {
+                    let c = sep.chroma;
+                    [0, 1, 2].map(|i| colmap_io::srgb::srgb8_from_linear((a[i] * c[i]) as f32))
+                })
+                .collect(),
+        ),
+        faces: mesh.faces.clone(),
+    };
+    write_ply(out.file("hlr/albedo.ply")?, &albedo_mesh)?;
+    Ok(())
+}
+
+/// Copies the model's files (cameras, images, points3D, rigs, frames; binary or text) unchanged.
+fn copy_model_files(out: &AtomicOutput, dir: &Path, rel: &str) -> Result<()> {
+    for stem in ["cameras", "images", "points3D", "rigs", "frames"] {
+        for ext in ["bin", "txt"] {
+            let src = dir.join(format!("{stem}.{ext}"));
+            if src.is_file() {
+                out.copy_in(&src, &format!("{rel}/{stem}.{ext}"))?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The rest of `image_undistorter`'s layout: `stereo/` with its configuration files and empty map folders, and
+/// the `run-colmap-*.sh` scripts, so `patch_match_stereo` runs on the output as on the input.
+fn copy_stereo_layout(out: &AtomicOutput, ws: &Workspace) -> Result<()> {
+    let Some(dense) = &ws.dense_dir else {
+        return Ok(());
+    };
+    for f in [
+        "stereo/patch-match.cfg",
+        "stereo/fusion.cfg",
+        "run-colmap-geometric.sh",
+        "run-colmap-photometric.sh",
+    ] {
+        let src = dense.join(f);
+        if src.is_file() {
+            out.copy_in(&src, &format!("dense/{f}"))?;
+        }
+    }
+    for d in ["depth_maps", "normal_maps", "consistency_graphs"] {
+        let p: PathBuf = out.root().join("dense/stereo").join(d);
+        std::fs::create_dir_all(&p).with_context(|| format!("creating {}", p.display()))?;
+    }
+    Ok(())
+}
+
+fn lighting_json(sep: &Separation) -> serde_json::Value {
+    json!({
+        "sh_coefficients": sep.light,
+        "sh_order": 2,
+        "chromaticity": sep.chroma,
+        "stages": sep.stages,
+    })
+}
+
+fn report_json(
+    args: &RunArgs,
+    ws: &Workspace,
+    rec: &Reconstruction,
+    views: &[LoadedView],
+    sep: &Separation,
+    settings: &Settings,
+    [read_s, solve_s, write_s, total_s]: [f64; 4],
+) -> serde_json::Value {
+    json!({
+        "workspace": ws.root,
+        "layout": ws.layout,
+        "sparse_path": ws.sparse_dir,
+        "images_path": ws.images_dir,
+        "mesh": ws.mesh,
+        "output": args.out,
+        "settings": {
+            "model": format!("{:?}", settings.model).to_lowercase(),
+            "lambda_nn": settings.lambda_nn,
+            "lambda_osp": settings.lambda_osp,
+            "no_nn": settings.no_nn,
+            "no_osp": settings.no_osp,
+            "no_mirror_init": settings.no_mirror_init,
+            "max_iters": settings.max_iters,
+            "saturation_linear": settings.saturation,
+            "input_encoding": format!("{:?}", args.input_encoding).to_lowercase(),
+            "threads": rayon::current_num_threads(),
+        },
+        "chromaticity": sep.chroma,
+        "sh_coefficients": sep.light,
+        "stages": sep.stages.iter().map(|s| json!({
+            "model": format!("{:?}", s.model).to_lowercase(),
+            "iterations": s.iterations,
+            "converged": s.converged,
+            "initial": s.history.first(),
+            "final": s.history.last(),
+        })).collect::<Vec<_>>(),
+        "views": views.iter().zip(&sep.views).map(|(v, vs)| json!({
+            "name": rec.images[v.image_index].name,
+            "image_id": rec.images[v.image_index].image_id,
+            "width": vs.width,
+            "height": vs.height,
+            "covered": vs.covered,
+            "usable": vs.usable,
+            "saturated": vs.saturated,
+        })).collect::<Vec<_>>(),
+        "timings_s": {"read": read_s, "solve": solve_s, "write": write_s, "total": total_s},
+    })
+}
+
+fn summary_from(
+    sep: &Separation,
+    out: &Path,
+    [read_s, solve_s, write_s, total_s]: [f64; 4],
+) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let c = sep.chroma;
+    let _ = writeln!(
+        s,
+        "light chromaticity  ({:.4}, {:.4}, {:.4})",
+        c[0], c[1], c[2]
+    );
+    for st in &sep.stages {
+        let (first, last) = (st.history.first(), st.history.last());
+        if let (Some(a), Some(b)) = (first, last) {
+            let _ = writeln!(
+                s,
+                "stage {:<16} {:>5} iterations{}  objective {:.4e} -> {:.4e}  (E0 {:.3e}, E_NN {:.3e}, E_OSP {:.3e})",
+                model_name(st.model),
+                st.iterations,
+                if st.converged { " (converged)" } else { " (iteration cap)" },
+                a.total,
+                b.total,
+                b.data,
+                b.nn,
+                b.osp
+            );
+        }
+    }
+    let covered: usize = sep.views.iter().map(|v| v.covered).sum();
+    let saturated: usize = sep.views.iter().map(|v| v.saturated).sum();
+    let _ = writeln!(s, "pixels on the mesh  {covered} in {} views ({saturated} saturated, filled with the diffuse)", sep.views.len());
+    let _ = writeln!(s, "time                read {read_s:.2} s, solve {solve_s:.2} s, write {write_s:.2} s, total {total_s:.2} s");
+    let _ = writeln!(s, "output              {}", out.display());
+    s
+}
