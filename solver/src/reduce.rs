@@ -1,0 +1,247 @@
+//! Deterministic parallel reductions: every float sum is taken over fixed chunks in a fixed order, so the
+//! energies and gradients are bit-identical whatever the number of threads (rayon's work stealing only
+//! changes which thread does a chunk, never how the partial results are added up).
+//!
+//! Two shapes: sums over an index range cut in fixed chunks ([`sum_over_chunks`]), and the per-vertex scatter
+//! of per-pixel contributions ([`scatter_to_vertices`]): each sample chunk adds its contributions into a
+//! small buffer indexed like its chunk table ([`ViewSamples::chunk_table`]), and the buffers of a batch of
+//! chunks are then added into the dense per-vertex array, in parallel over vertex blocks but, for every
+//! vertex, in chunk order.
+
+use std::ops::Range;
+
+use rayon::prelude::*;
+
+use crate::samples::ViewSamples;
+
+/// Elements per chunk of the per-vertex and per-direction sums.
+pub const VERTEX_CHUNK: usize = 4096;
+
+/// Sample chunks whose partial buffers live at once: bounds the scratch memory to
+/// `BATCH_CHUNKS × 3 × SAMPLE_CHUNK × 32` bytes (about 25 MB) whatever the image size.
+const BATCH_CHUNKS: usize = 64;
+
+/// Vertices per block of the ordered merge.
+const MERGE_BLOCK: usize = 8192;
+
+/// Adds `b` into `a`.
+pub fn add_into<const K: usize>(a: &mut [f64; K], b: &[f64; K]) {
+    for (x, y) in a.iter_mut().zip(b) {
+        *x += y;
+    }
+}
+
+/// `Σ f(range)` over `0..n` cut into chunks of `chunk`, evaluated in parallel and added in chunk order.
+pub fn sum_over_chunks<const K: usize>(
+    n: usize,
+    chunk: usize,
+    f: impl Fn(Range<usize>) -> [f64; K] + Sync,
+) -> [f64; K] {
+    let parts: Vec<[f64; K]> = (0..n.div_ceil(chunk))
+        .into_par_iter()
+        .map(|c| f(c * chunk..((c + 1) * chunk).min(n)))
+        .collect();
+    let mut total = [0.0; K];
+    for p in &parts {
+        add_into(&mut total, p);
+    }
+    total
+}
+
+/// One chunk's partial per-vertex buffer and its slice of the per-sample output.
+type ChunkBuffers<'a> = (&'a mut [[f64; 4]], Option<&'a mut [f32]>);
+
+/// Runs `f` over every sample chunk of `view` and gathers what it scatters to vertices.
+///
+/// `f(c, local, per_sample)` handles chunk `c`: it adds each sample's contribution for the vertex at
+/// chunk-table index `l` into `local[l]` (zeroed beforehand), may write one value per sample of the chunk
+/// into `per_sample` (the chunk's slice of the caller's `per_sample` buffer, when given) and returns a
+/// result that `fold` receives in chunk order. The `local` buffers are added into `acc` (indexed by global
+/// vertex id, not cleared here) in chunk order. `scratch` is reused between calls and grows once.
+pub fn scatter_to_vertices<R, F>(
+    view: &ViewSamples,
+    scratch: &mut Vec<[f64; 4]>,
+    mut per_sample: Option<&mut [f32]>,
+    acc: &mut [[f64; 4]],
+    f: F,
+    mut fold: impl FnMut(R),
+) where
+    R: Send,
+    F: Fn(usize, &mut [[f64; 4]], Option<&mut [f32]>) -> R + Sync,
+{
+    let chunks = view.chunk_count();
+    let mut first = 0;
+    while first < chunks {
+        let last = (first + BATCH_CHUNKS).min(chunks);
+        let base = view.chunk_start[first];
+        let len = view.chunk_start[last] - base;
+        if scratch.len() < len {
+            scratch.resize(len, [0.0; 4]);
+        }
+        let buffer = &mut scratch[..len];
+        buffer.par_iter_mut().for_each(|x| *x = [0.0; 4]);
+
+        // `per_sample` starts at this batch's first sample: cut the batch off its front, then both the
+        // partial buffer and the batch's samples into one slice per chunk.
+        let batch_samples = view.chunk_range(last - 1).end - view.chunk_range(first).start;
+        let mut head = match per_sample.take() {
+            Some(s) => {
+                let (h, t) = s.split_at_mut(batch_samples.min(s.len()));
+                per_sample = Some(t);
+                Some(h)
+            }
+            None => None,
+        };
+        let mut locals: Vec<ChunkBuffers<'_>> = Vec::with_capacity(last - first);
+        let mut rest = buffer;
+        for c in first..last {
+            let (here, tail) = rest.split_at_mut(view.chunk_start[c + 1] - view.chunk_start[c]);
+            rest = tail;
+            let samples = match head.take() {
+                Some(h) => {
+                    let (a, b) = h.split_at_mut(view.chunk_range(c).len().min(h.len()));
+                    head = Some(b);
+                    Some(a)
+                }
+                None => None,
+            };
+            locals.push((here, samples));
+        }
+        let results: Vec<R> = locals
+            .into_par_iter()
+            .enumerate()
+            .map(|(i, (local, samples))| f(first + i, local, samples))
+            .collect();
+        for r in results {
+            fold(r);
+        }
+        merge_batch(view, first..last, &scratch[..len], acc);
+        first = last;
+    }
+}
+
+/// Adds the chunk buffers of `chunks` (concatenated in `buffer`) into `acc`, in chunk order for every vertex.
+fn merge_batch(
+    view: &ViewSamples,
+    chunks: Range<usize>,
+    buffer: &[[f64; 4]],
+    acc: &mut [[f64; 4]],
+) {
+    let base = view.chunk_start[chunks.start];
+    acc.par_chunks_mut(MERGE_BLOCK)
+        .enumerate()
+        .for_each(|(b, block)| {
+            let lo = (b * MERGE_BLOCK) as u32;
+            let hi = lo + block.len() as u32;
+            for c in chunks.clone() {
+                let start = view.chunk_start[c];
+                let ids = view.chunk_table(c);
+                let i0 = ids.partition_point(|&v| v < lo);
+                let i1 = i0 + ids[i0..].partition_point(|&v| v < hi);
+                for i in i0..i1 {
+                    add_into(
+                        &mut block[(ids[i] - lo) as usize],
+                        &buffer[start - base + i],
+                    );
+                }
+            }
+        });
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
+mod tests {
+    use super::*;
+    use crate::raster::Raster;
+    use crate::samples::{view_samples_from_raster, ImageRef, SAMPLE_CHUNK};
+
+    fn strip(n: usize) -> ViewSamples {
+        let faces: Vec<[u32; 3]> = (0..n as u32)
+            .map(|i| [i % 97, (i * 7) % 101, i % 13])
+            .collect();
+        let raster = Raster {
+            width: n as u32,
+            height: 1,
+            tri: (0..n as u32).collect(),
+            bary: (0..n).map(|i| [(i % 5) as f32 * 0.1, 0.2]).collect(),
+            depth: vec![1.0; n],
+        };
+        let image: Vec<f32> = (0..3 * n).map(|i| (i % 17) as f32 / 20.0).collect();
+        let img = ImageRef {
+            width: n as u32,
+            height: 1,
+            data: &image,
+        };
+        view_samples_from_raster(&raster, &faces, 101, img, None, 0.98, [0.0; 3]).unwrap()
+    }
+
+    #[test]
+    fn scatter_matches_a_plain_loop_and_writes_per_sample_values() {
+        let n = 70 * SAMPLE_CHUNK + 123; // more than one batch
+        let view = strip(n);
+        let mut expect = vec![[0.0f64; 4]; 101];
+        for s in 0..view.len() {
+            let ids = view.vertex_ids(s);
+            let w = view.weights(s);
+            for t in 0..3 {
+                expect[ids[t] as usize][0] += w[t] * view.rgb[s][0] as f64;
+                expect[ids[t] as usize][3] += w[t];
+            }
+        }
+        let mut acc = vec![[0.0f64; 4]; 101];
+        let mut scratch = Vec::new();
+        let mut per_sample = vec![-1.0f32; view.len()];
+        let mut count = 0usize;
+        let mut order = Vec::new();
+        scatter_to_vertices(
+            &view,
+            &mut scratch,
+            Some(&mut per_sample),
+            &mut acc,
+            |c, local, out| {
+                let out = out.unwrap();
+                let range = view.chunk_range(c);
+                assert_eq!(out.len(), range.len());
+                for (k, s) in range.clone().enumerate() {
+                    let w = view.weights(s);
+                    for (&l, wt) in view.corner[s].iter().zip(w) {
+                        local[l as usize][0] += wt * view.rgb[s][0] as f64;
+                        local[l as usize][3] += wt;
+                    }
+                    out[k] = s as f32;
+                }
+                (c, range.len())
+            },
+            |(c, len)| {
+                order.push(c);
+                count += len;
+            },
+        );
+        assert_eq!(count, view.len());
+        assert_eq!(order, (0..view.chunk_count()).collect::<Vec<_>>());
+        for (s, v) in per_sample.iter().enumerate() {
+            assert_eq!(*v, s as f32);
+        }
+        for v in 0..101 {
+            for q in [0, 3] {
+                assert!((acc[v][q] - expect[v][q]).abs() < 1e-9 * expect[v][q].abs().max(1.0));
+            }
+        }
+    }
+
+    #[test]
+    fn chunked_sums_are_thread_count_independent() {
+        let f = |r: Range<usize>| [r.map(|i| (i as f64).sin() * 1e-3).sum::<f64>()];
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| sum_over_chunks(100_000, 1000, f));
+        let four = rayon::ThreadPoolBuilder::new()
+            .num_threads(4)
+            .build()
+            .unwrap()
+            .install(|| sum_over_chunks(100_000, 1000, f));
+        assert_eq!(one[0].to_bits(), four[0].to_bits());
+    }
+}

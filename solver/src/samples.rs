@@ -1,0 +1,442 @@
+//! The observations the energies are made of: for every view, the pixels of Ω_j (those that see the mesh and
+//! are not saturated) with their visible triangle, barycentric weights and observed linear colour — the
+//! data of the paper's eq. (15)-(16) and (22) — and the geometry of the mirror direction of eq. (9).
+//!
+//! Layout, chosen for memory (12 views of 24 Mpixel must fit) and for deterministic parallel sums:
+//! - Struct of arrays, one entry per usable pixel, in pixel order (row-major, top row first).
+//! - Samples are cut into fixed chunks of [`SAMPLE_CHUNK`]. Each chunk keeps the sorted list of the global
+//!   vertex ids its triangles use (`chunk_vertices`), and a sample stores its triangle's three vertices as
+//!   `u16` indices into that list: 6 bytes instead of 12, and a chunk's per-vertex sums (gradients) land in
+//!   a small dense buffer that is later merged into the global arrays in chunk order (see
+//!   [`crate::reduce`]), which is what makes the results independent of the thread count.
+//! - Barycentrics keep the weights of the face's vertices 1 and 2 (`w0 = 1 − w1 − w2`), as the raster does.
+//! - Per (view, vertex) directions `o_vj` and `ω_vj` are not stored: they are recomputed on the fly from the
+//!   vertex, its normal and the camera centre ([`view_direction`], [`mirror_direction`]), only for the
+//!   vertices the view sees (a bitset per view). That costs a few flops per vertex and iteration and no
+//!   memory at all.
+//! - Saturated (or non-finite) covered pixels are excluded from every data term but remembered, with their
+//!   triangle and weights, so that the output can put the rendered diffuse there.
+
+use std::ops::Range;
+
+use rayon::prelude::*;
+
+use crate::raster::{Raster, NO_HIT};
+
+/// Samples per chunk: the unit of parallel work and of the ordered reduction. A chunk uses at most
+/// `3 × SAMPLE_CHUNK` distinct vertices, which must fit the `u16` corner indices.
+pub const SAMPLE_CHUNK: usize = 4096;
+
+const _: () = assert!(3 * SAMPLE_CHUNK <= u16::MAX as usize + 1);
+
+/// A borrowed linear RGB image: `data` is interleaved RGB, row-major, top row first, `3 × width × height`
+/// values (the layout of `colmap_io::RgbImage`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImageRef<'a> {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Interleaved linear RGB.
+    pub data: &'a [f32],
+}
+
+/// Covered pixels left out of the data terms: saturated (a channel at or above the threshold, or marked by
+/// the caller's mask) or not finite. Kept so the output can show the rendered diffuse there.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SaturatedSamples {
+    /// Pixel index `row * width + column`.
+    pub pixel: Vec<u32>,
+    /// The visible triangle's vertex ids.
+    pub vertices: Vec<[u32; 3]>,
+    /// Weights of the triangle's vertices 1 and 2 (`w0 = 1 − w1 − w2`).
+    pub bary: Vec<[f32; 2]>,
+}
+
+/// The usable pixels of one view (its Ω_j) and what the energies need about them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewSamples {
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// The camera centre in world coordinates (`−Rᵀt`).
+    pub centre: [f64; 3],
+    /// Pixels that see the mesh, saturated ones included.
+    pub covered: usize,
+    /// Pixel index of each sample, increasing.
+    pub pixel: Vec<u32>,
+    /// The visible triangle's vertices as indices into the sample's chunk table.
+    pub corner: Vec<[u16; 3]>,
+    /// Weights of the triangle's vertices 1 and 2 (`w0 = 1 − w1 − w2`).
+    pub bary: Vec<[f32; 2]>,
+    /// Observed linear RGB.
+    pub rgb: Vec<[f32; 3]>,
+    /// Sorted distinct global vertex ids of each chunk, concatenated.
+    pub chunk_vertices: Vec<u32>,
+    /// Start of each chunk's table in `chunk_vertices`; one entry more than there are chunks.
+    pub chunk_start: Vec<usize>,
+    /// Bitset over the mesh's vertices: those used by a usable sample of this view.
+    pub seen: Vec<u64>,
+    /// Covered pixels excluded from the data terms.
+    pub saturated: SaturatedSamples,
+}
+
+impl ViewSamples {
+    /// Number of usable samples (|Ω_j|).
+    pub fn len(&self) -> usize {
+        self.pixel.len()
+    }
+
+    /// Whether Ω_j is empty.
+    pub fn is_empty(&self) -> bool {
+        self.pixel.is_empty()
+    }
+
+    /// Number of chunks.
+    pub fn chunk_count(&self) -> usize {
+        self.chunk_start.len().saturating_sub(1)
+    }
+
+    /// The samples of chunk `c`.
+    pub fn chunk_range(&self, c: usize) -> Range<usize> {
+        c * SAMPLE_CHUNK..((c + 1) * SAMPLE_CHUNK).min(self.len())
+    }
+
+    /// The sorted global vertex ids used by chunk `c`.
+    pub fn chunk_table(&self, c: usize) -> &[u32] {
+        &self.chunk_vertices[self.chunk_start[c]..self.chunk_start[c + 1]]
+    }
+
+    /// The global vertex ids of sample `s`'s triangle, in the face's order.
+    pub fn vertex_ids(&self, s: usize) -> [u32; 3] {
+        let table = self.chunk_table(s / SAMPLE_CHUNK);
+        self.corner[s].map(|l| table[l as usize])
+    }
+
+    /// The three barycentric weights of sample `s` (`w0 = 1 − w1 − w2` taken in f64).
+    pub fn weights(&self, s: usize) -> [f64; 3] {
+        weights_from_bary(self.bary[s])
+    }
+
+    /// Whether vertex `v` is used by a usable sample of this view.
+    pub fn is_seen(&self, v: usize) -> bool {
+        self.seen
+            .get(v / 64)
+            .is_some_and(|word| word >> (v % 64) & 1 == 1)
+    }
+}
+
+/// The three barycentric weights from the stored two (`w0 = 1 − w1 − w2`, in f64).
+pub fn weights_from_bary(bary: [f32; 2]) -> [f64; 3] {
+    let (w1, w2) = (f64::from(bary[0]), f64::from(bary[1]));
+    [1.0 - w1 - w2, w1, w2]
+}
+
+/// Whether an observed colour can enter the data terms: finite, every channel below `saturation` (linear),
+/// and not marked by the caller's mask.
+pub fn is_usable(rgb: [f32; 3], saturation: f32, masked: bool) -> bool {
+    !masked && rgb.iter().all(|c| c.is_finite() && *c < saturation)
+}
+
+/// The usable pixels of one view from its raster.
+///
+/// `faces` is the face list the raster was made from, `vertex_count` the mesh's vertex count; `image` the
+/// view's linear RGB (same size as the raster); `saturated_mask`, when given, one flag per pixel marking
+/// pixels the caller knows to be saturated (e.g. from the integer code values before decoding), in addition
+/// to the linear threshold `saturation`; `centre` the camera centre in world coordinates.
+pub fn view_samples_from_raster(
+    raster: &Raster,
+    faces: &[[u32; 3]],
+    vertex_count: usize,
+    image: ImageRef<'_>,
+    saturated_mask: Option<&[bool]>,
+    saturation: f32,
+    centre: [f64; 3],
+) -> Result<ViewSamples, String> {
+    let pixels = raster.width as usize * raster.height as usize;
+    if image.width != raster.width || image.height != raster.height {
+        return Err(format!(
+            "the image is {}x{} but the camera is {}x{}",
+            image.width, image.height, raster.width, raster.height
+        ));
+    }
+    if image.data.len() != 3 * pixels {
+        return Err(format!(
+            "the image buffer holds {} values, {} expected for {}x{} RGB",
+            image.data.len(),
+            3 * pixels,
+            image.width,
+            image.height
+        ));
+    }
+    if raster.tri.len() != pixels || raster.bary.len() != pixels {
+        return Err("the raster's buffers do not match its size".to_string());
+    }
+    if let Some(mask) = saturated_mask {
+        if mask.len() != pixels {
+            return Err(format!(
+                "the saturation mask has {} entries, {pixels} expected",
+                mask.len()
+            ));
+        }
+    }
+    if vertex_count > u32::MAX as usize {
+        return Err(format!("{vertex_count} vertices exceed the u32 ids"));
+    }
+
+    let mut pixel = Vec::new();
+    let mut bary = Vec::new();
+    let mut rgb = Vec::new();
+    let mut ids: Vec<[u32; 3]> = Vec::new();
+    let mut saturated = SaturatedSamples::default();
+    let mut covered = 0usize;
+    for (p, &tri) in raster.tri.iter().enumerate() {
+        if tri == NO_HIT {
+            continue;
+        }
+        covered += 1;
+        let face = *faces.get(tri as usize).ok_or_else(|| {
+            format!(
+                "the raster names triangle {tri} but there are {} faces",
+                faces.len()
+            )
+        })?;
+        if face.iter().any(|&v| v as usize >= vertex_count) {
+            return Err(format!(
+                "face {tri} names a vertex beyond the {vertex_count} vertices"
+            ));
+        }
+        let colour = [
+            image.data[3 * p],
+            image.data[3 * p + 1],
+            image.data[3 * p + 2],
+        ];
+        let masked = saturated_mask.is_some_and(|m| m[p]);
+        if is_usable(colour, saturation, masked) {
+            pixel.push(p as u32);
+            bary.push(raster.bary[p]);
+            rgb.push(colour);
+            ids.push(face);
+        } else {
+            saturated.pixel.push(p as u32);
+            saturated.vertices.push(face);
+            saturated.bary.push(raster.bary[p]);
+        }
+    }
+
+    // Chunk tables, built in parallel and concatenated in chunk order.
+    let tables: Vec<(Vec<u32>, Vec<[u16; 3]>)> = ids
+        .par_chunks(SAMPLE_CHUNK)
+        .map(|chunk| {
+            let mut table: Vec<u32> = chunk.iter().flatten().copied().collect();
+            table.sort_unstable();
+            table.dedup();
+            let corners = chunk
+                .iter()
+                .map(|f| {
+                    f.map(|v| {
+                        // Every id of the chunk is in its table, and the table has at most
+                        // 3 × SAMPLE_CHUNK entries, so the position fits a u16.
+                        table.partition_point(|&t| t < v) as u16
+                    })
+                })
+                .collect();
+            (table, corners)
+        })
+        .collect();
+    drop(ids);
+    let mut chunk_vertices = Vec::with_capacity(tables.iter().map(|t| t.0.len()).sum());
+    let mut chunk_start = Vec::with_capacity(tables.len() + 1);
+    let mut corner = Vec::with_capacity(pixel.len());
+    chunk_start.push(0);
+    let mut seen = vec![0u64; vertex_count.div_ceil(64)];
+    for (table, corners) in tables {
+        for &v in &table {
+            seen[v as usize / 64] |= 1 << (v % 64);
+        }
+        chunk_vertices.extend_from_slice(&table);
+        chunk_start.push(chunk_vertices.len());
+        corner.extend_from_slice(&corners);
+    }
+
+    Ok(ViewSamples {
+        width: raster.width,
+        height: raster.height,
+        centre,
+        covered,
+        pixel,
+        corner,
+        bary,
+        rgb,
+        chunk_vertices,
+        chunk_start,
+        seen,
+        saturated,
+    })
+}
+
+/// The unit direction `o_vj` from a surface point to the camera centre (paper eq. 9's `ω_o`); zero when the
+/// point is the centre.
+pub fn view_direction(point: [f64; 3], centre: [f64; 3]) -> [f64; 3] {
+    let d = [
+        centre[0] - point[0],
+        centre[1] - point[1],
+        centre[2] - point[2],
+    ];
+    let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    if n > 0.0 {
+        d.map(|c| c / n)
+    } else {
+        [0.0; 3]
+    }
+}
+
+/// The mirror direction of paper eq. (9), `ω = 2⟨n, o⟩ n − o`: the direction light must come from to be
+/// reflected by a mirror of unit normal `n` towards the unit direction `o`. Unit when `n` and `o` are.
+pub fn mirror_direction(normal: [f64; 3], o: [f64; 3]) -> [f64; 3] {
+    let d = 2.0 * (normal[0] * o[0] + normal[1] * o[1] + normal[2] * o[2]);
+    [
+        d * normal[0] - o[0],
+        d * normal[1] - o[1],
+        d * normal[2] - o[2],
+    ]
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
+mod tests {
+    use super::*;
+
+    /// A 4×2 raster over a two-triangle mesh with a hand-made image.
+    fn tiny() -> (Raster, Vec<[u32; 3]>, Vec<f32>) {
+        let raster = Raster {
+            width: 4,
+            height: 2,
+            tri: vec![NO_HIT, 0, 0, 1, 1, NO_HIT, 1, 0],
+            bary: vec![
+                [0.0, 0.0],
+                [0.25, 0.25],
+                [0.5, 0.0],
+                [0.0, 0.5],
+                [0.1, 0.2],
+                [0.0, 0.0],
+                [0.3, 0.3],
+                [0.2, 0.7],
+            ],
+            depth: vec![1.0; 8],
+        };
+        let faces = vec![[0, 1, 2], [2, 1, 3]];
+        let mut image = vec![0.5f32; 24];
+        image[3 * 2 + 1] = 0.99; // pixel 2 saturated in green
+        image[3 * 4] = f32::NAN; // pixel 4 not finite
+        (raster, faces, image)
+    }
+
+    #[test]
+    fn saturated_and_uncovered_pixels_are_left_out_and_remembered() {
+        let (raster, faces, image) = tiny();
+        let img = ImageRef {
+            width: 4,
+            height: 2,
+            data: &image,
+        };
+        let s = view_samples_from_raster(&raster, &faces, 4, img, None, 0.98, [0.0; 3]).unwrap();
+        assert_eq!(s.covered, 6);
+        assert_eq!(s.pixel, vec![1, 3, 6, 7]);
+        assert_eq!(s.saturated.pixel, vec![2, 4]);
+        assert_eq!(s.saturated.vertices, vec![[0, 1, 2], [2, 1, 3]]);
+        assert_eq!(s.vertex_ids(0), [0, 1, 2]);
+        assert_eq!(s.vertex_ids(1), [2, 1, 3]);
+        assert_eq!(s.vertex_ids(3), [0, 1, 2]);
+        assert_eq!(s.weights(3), weights_from_bary([0.2, 0.7]));
+        assert_eq!(s.chunk_count(), 1);
+        assert_eq!(s.chunk_table(0), &[0, 1, 2, 3]);
+        assert!((0..4).all(|v| s.is_seen(v)));
+        assert!(!s.is_seen(4));
+
+        // A caller's mask removes pixel 6 as well; a lower threshold removes everything.
+        let mut mask = vec![false; 8];
+        mask[6] = true;
+        let s =
+            view_samples_from_raster(&raster, &faces, 4, img, Some(&mask), 0.98, [0.0; 3]).unwrap();
+        assert_eq!(s.pixel, vec![1, 3, 7]);
+        assert_eq!(s.saturated.pixel, vec![2, 4, 6]);
+        let s = view_samples_from_raster(&raster, &faces, 4, img, None, 0.5, [0.0; 3]).unwrap();
+        assert!(s.is_empty());
+        assert_eq!(s.saturated.pixel.len(), 6);
+    }
+
+    #[test]
+    fn mismatched_sizes_are_errors() {
+        let (raster, faces, image) = tiny();
+        let small = ImageRef {
+            width: 4,
+            height: 2,
+            data: &image[..21],
+        };
+        assert!(view_samples_from_raster(&raster, &faces, 4, small, None, 0.98, [0.0; 3]).is_err());
+        let other = ImageRef {
+            width: 2,
+            height: 4,
+            data: &image,
+        };
+        assert!(view_samples_from_raster(&raster, &faces, 4, other, None, 0.98, [0.0; 3]).is_err());
+        let img = ImageRef {
+            width: 4,
+            height: 2,
+            data: &image,
+        };
+        let mask = vec![false; 3];
+        assert!(
+            view_samples_from_raster(&raster, &faces, 4, img, Some(&mask), 0.98, [0.0; 3]).is_err()
+        );
+        assert!(view_samples_from_raster(&raster, &faces, 3, img, None, 0.98, [0.0; 3]).is_err());
+        assert!(
+            view_samples_from_raster(&raster, &faces[..1], 4, img, None, 0.98, [0.0; 3]).is_err()
+        );
+    }
+
+    #[test]
+    fn chunks_split_large_views_and_tables_are_sorted() {
+        // 3 chunks' worth of samples over a strip of triangles.
+        let n = 2 * SAMPLE_CHUNK + 100;
+        let faces: Vec<[u32; 3]> = (0..n as u32).map(|i| [i + 2, i, i + 1]).collect();
+        let raster = Raster {
+            width: n as u32,
+            height: 1,
+            tri: (0..n as u32).collect(),
+            bary: vec![[0.25, 0.25]; n],
+            depth: vec![1.0; n],
+        };
+        let image = vec![0.1f32; 3 * n];
+        let img = ImageRef {
+            width: n as u32,
+            height: 1,
+            data: &image,
+        };
+        let s =
+            view_samples_from_raster(&raster, &faces, n + 2, img, None, 0.98, [0.0; 3]).unwrap();
+        assert_eq!(s.chunk_count(), 3);
+        assert_eq!(s.chunk_range(2), 2 * SAMPLE_CHUNK..n);
+        for c in 0..3 {
+            assert!(s.chunk_table(c).windows(2).all(|w| w[0] < w[1]));
+        }
+        for i in [0, SAMPLE_CHUNK - 1, SAMPLE_CHUNK, n - 1] {
+            assert_eq!(s.vertex_ids(i), faces[i]);
+        }
+    }
+
+    #[test]
+    fn mirror_direction_reflects_about_the_normal() {
+        let n = [0.0, 0.0, 1.0];
+        let o = view_direction([0.0, 0.0, 0.0], [1.0, 0.0, 1.0]);
+        let w = mirror_direction(n, o);
+        let s = std::f64::consts::FRAC_1_SQRT_2;
+        assert!((w[0] + s).abs() < 1e-12 && w[1].abs() < 1e-12 && (w[2] - s).abs() < 1e-12);
+        // Looking straight down the normal, the mirror direction is the view direction itself.
+        let w = mirror_direction(n, [0.0, 0.0, 1.0]);
+        assert_eq!(w, [0.0, 0.0, 1.0]);
+        assert_eq!(view_direction([1.0; 3], [1.0; 3]), [0.0; 3]);
+    }
+}
