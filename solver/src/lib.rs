@@ -5,8 +5,14 @@
 //!
 //! Never does: file access of any kind. Cameras, meshes and images come in and go out as structs.
 
+/// The optimiser of section 4.4: Adam with the chromaticity projection and the stopping rule.
+pub mod adam;
+/// Paper eq. (14)-(22): the energies E0, E_NN, E_OSP and their analytic gradients.
+pub mod energy;
 /// Why a separation cannot run.
 pub mod error;
+/// Paper eq. (5)-(11): diffuse, mirror and dichromatic reflection models, and the rendering R_j.
+pub mod model;
 /// Per-view rasterizer: visible triangle, perspective-correct barycentric weights and depth per pixel.
 pub mod raster;
 /// Deterministic parallel sums and the ordered per-vertex scatter of per-pixel contributions.
@@ -15,7 +21,9 @@ pub mod reduce;
 pub mod samples;
 /// Real spherical harmonics of order 2: lighting radiance, Lambertian shading, sphere directions.
 pub mod sh;
-
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
+mod test_scene;
 
 pub use error::SolverError;
 pub use samples::ImageRef;
