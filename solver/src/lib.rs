@@ -13,6 +13,8 @@ pub mod energy;
 pub mod error;
 /// Paper eq. (5)-(11): diffuse, mirror and dichromatic reflection models, and the rendering R_j.
 pub mod model;
+/// Section 4.4: the two-stage separation from mesh, cameras and images to highlight-free images.
+pub mod pipeline;
 /// Per-view rasterizer: visible triangle, perspective-correct barycentric weights and depth per pixel.
 pub mod raster;
 /// Deterministic parallel sums and the ordered per-vertex scatter of per-pixel contributions.
@@ -26,4 +28,7 @@ pub mod sh;
 mod test_scene;
 
 pub use error::SolverError;
+pub use pipeline::{
+    separate, separate_with_progress, SceneInput, Separation, Settings, ViewInput, ViewSeparation,
+};
 pub use samples::ImageRef;

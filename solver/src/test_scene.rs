@@ -9,6 +9,7 @@ use colmap_io::{Camera, CameraModel, Rigid3};
 use crate::energy::Problem;
 use crate::raster::{raster_from_mesh, RasterOptions};
 use crate::samples::{view_samples_from_raster, ImageRef};
+use crate::sh::{fibonacci_sphere, sh_basis, SH_COUNT};
 
 /// SplitMix64: a small deterministic generator, enough for test data.
 pub struct Rng(u64);
@@ -217,6 +218,22 @@ pub fn ring_centres(count: usize, distance: f64) -> Vec<[f64; 3]> {
         .collect()
 }
 
+/// The SH coefficients of `f` by Fibonacci quadrature (exact up to quadrature error for a function of
+/// order ≤ 2).
+pub fn sh_project(f: impl Fn([f64; 3]) -> f64) -> [f64; SH_COUNT] {
+    let n = 40_000;
+    let w = 4.0 * std::f64::consts::PI / n as f64;
+    let mut out = [0.0; SH_COUNT];
+    for d in fibonacci_sphere(n) {
+        let y = sh_basis(d);
+        let v = f(d);
+        for i in 0..SH_COUNT {
+            out[i] += w * v * y[i];
+        }
+    }
+    out
+}
+
 /// A problem for the gradient checks: an icosphere of 162 vertices seen by 3 views of 24×24 px, random
 /// images (not following any model).
 pub fn small_problem(seed: u64) -> Problem {
@@ -256,4 +273,154 @@ pub fn problem_with_random_images(seed: u64, levels: u32, views: usize, size: u6
         })
         .collect();
     Problem::new(positions, normals, samples, 1024)
+}
+
+/// A scene whose images follow the solver's model exactly (diffuse `a ⊙ C s(n)` plus mirror specular
+/// `k C L(ω)`), with the ground truth kept.
+pub struct ModelScene {
+    /// Mesh vertices (a unit icosphere).
+    pub vertices: Vec<[f32; 3]>,
+    /// Mesh faces.
+    pub faces: Vec<[u32; 3]>,
+    /// Unit normals (the positions).
+    pub normals: Vec<[f32; 3]>,
+    /// One camera per view.
+    pub cameras: Vec<Camera>,
+    /// `cam_from_world` per view.
+    pub poses: Vec<Rigid3>,
+    /// View names.
+    pub names: Vec<String>,
+    /// The observed linear RGB images.
+    pub images: Vec<Vec<f32>>,
+    /// The true diffuse images (0 outside the mesh).
+    pub diffuse: Vec<Vec<f32>>,
+    /// Whether each pixel sees the mesh.
+    pub coverage: Vec<Vec<bool>>,
+    /// True light chromaticity.
+    pub chroma: [f64; 3],
+    /// True SH light.
+    pub light: [f64; SH_COUNT],
+    /// True albedo.
+    pub albedo: Vec<[f64; 3]>,
+    /// True mirror coefficient.
+    pub k: Vec<f64>,
+    /// Image side.
+    pub size: u32,
+}
+
+/// An icosphere of `levels` subdivisions seen by `views` pinhole views of `size`² px, rendered with a smooth
+/// random albedo, a warm light chromaticity, an SH light with a strong lobe and smooth mirror coefficients.
+pub fn model_scene(levels: u32, views: usize, size: u64) -> ModelScene {
+    let (vertices, faces) = icosphere(levels);
+    let normals = vertices.clone();
+    let chroma = unit([1.0, 0.78, 0.52]);
+    let lobe = unit([0.35, -0.3, 0.88]);
+    let light = sh_project(|w| {
+        let t = dot(w, lobe);
+        0.25 * (1.0 + 0.8 * t + 0.5 * (t * t - 1.0 / 3.0))
+    });
+    let albedo: Vec<[f64; 3]> = vertices
+        .iter()
+        .map(|p| {
+            let p = p.map(f64::from);
+            [0.0, 1.3, 2.1].map(|phase: f64| {
+                0.55 + 0.25 * (3.0 * p[0] + 2.0 * p[1] + phase).sin() * (2.0 * p[2] - phase).cos()
+            })
+        })
+        .collect();
+    let k: Vec<f64> = vertices
+        .iter()
+        .map(|p| 0.6 + 0.3 * (2.5 * f64::from(p[0]) - 1.5 * f64::from(p[2])).sin())
+        .collect();
+    let f = size as f64 * 1.3;
+    let mut scene = ModelScene {
+        vertices,
+        faces,
+        normals,
+        cameras: Vec::new(),
+        poses: Vec::new(),
+        names: Vec::new(),
+        images: Vec::new(),
+        diffuse: Vec::new(),
+        coverage: Vec::new(),
+        chroma,
+        light,
+        albedo,
+        k,
+        size: size as u32,
+    };
+    for (i, c) in ring_centres(views, 3.5).into_iter().enumerate() {
+        let cam = pinhole(i as u32 + 1, size, f);
+        let pose = look_at(c, [0.0; 3]);
+        let raster = raster_from_mesh(
+            &cam,
+            &pose.rotation_matrix(),
+            &pose.translation,
+            &scene.vertices,
+            &scene.faces,
+            &RasterOptions::default(),
+        )
+        .unwrap();
+        let pixels = (size * size) as usize;
+        // A dark grey background that is not the mesh.
+        let mut image = vec![0.05f32; 3 * pixels];
+        let mut diffuse = vec![0.0f32; 3 * pixels];
+        let mut coverage = vec![false; pixels];
+        for p in 0..pixels {
+            let Some((tri, w)) = raster.weights_at(p) else {
+                continue;
+            };
+            coverage[p] = true;
+            let face = scene.faces[tri as usize];
+            let mut d = [0.0; 3];
+            let mut sigma = 0.0;
+            for t in 0..3 {
+                let v = face[t] as usize;
+                let n = scene.normals[v].map(f64::from);
+                let s = crate::sh::shading(&scene.light, n);
+                let omega =
+                    crate::model::vertex_mirror_direction(scene.vertices[v], scene.normals[v], c);
+                sigma += f64::from(w[t]) * scene.k[v] * crate::sh::radiance(&scene.light, omega);
+                for ch in 0..3 {
+                    d[ch] += f64::from(w[t]) * scene.albedo[v][ch] * chroma[ch] * s;
+                }
+            }
+            for ch in 0..3 {
+                diffuse[3 * p + ch] = d[ch] as f32;
+                image[3 * p + ch] = (d[ch] + sigma * chroma[ch]) as f32;
+            }
+        }
+        scene.cameras.push(cam);
+        scene.poses.push(pose);
+        scene.names.push(format!("view{i}.png"));
+        scene.images.push(image);
+        scene.diffuse.push(diffuse);
+        scene.coverage.push(coverage);
+    }
+    scene
+}
+
+impl ModelScene {
+    /// The solver's input for this scene (no mesh colours: the albedo starts from the observations).
+    pub fn input(&self) -> crate::pipeline::SceneInput<'_> {
+        crate::pipeline::SceneInput {
+            vertices: &self.vertices,
+            faces: &self.faces,
+            normals: Some(&self.normals),
+            colors: None,
+            views: (0..self.cameras.len())
+                .map(|j| crate::pipeline::ViewInput {
+                    name: &self.names[j],
+                    camera: &self.cameras[j],
+                    cam_from_world: self.poses[j],
+                    image: ImageRef {
+                        width: self.size,
+                        height: self.size,
+                        data: &self.images[j],
+                    },
+                    saturated: None,
+                })
+                .collect(),
+        }
+    }
 }

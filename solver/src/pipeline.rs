@@ -1,0 +1,1053 @@
+//! The paper's two-stage separation (section 4.4), as DESIGN.md specifies it: stage 1 fits the mirror model
+//! (eq. 23), its specular is rendered into every view as the initial `g_j = R_j(k · L(ω_·j))`, and stage 2
+//! fits the dichromatic model (eq. 24) from there with a fresh Adam state.
+//!
+//! Inputs are plain structs: the mesh as slices, each view as a camera, a pose and a borrowed linear RGB
+//! image (no file access here). Decisions taken where the paper is silent:
+//! - Normals: the mesh's own when given (renormalised), else area-weighted face normals; a vertex whose
+//!   normal is zero or not finite gets the face normal, and one that has none (isolated) `+z`.
+//! - Saturation: a covered pixel leaves every data term when any channel is at or above
+//!   [`Settings::saturation`] (a linear value: the caller converts "0.98 of full scale" of its encoding), is
+//!   not finite, or is set in the view's optional mask; its output is the rendered diffuse.
+//! - Initial albedo: the mesh colour (linear) divided by `C` where the mesh has colours (the paper); else the
+//!   mean of the vertex's observations over all views, each usable pixel weighted by its barycentric weight
+//!   for the vertex, divided by `C`. A vertex no usable pixel sees starts at the mean of all observations / C.
+//! - Output in saturated covered pixels is the rendered diffuse clamped at 0; outside the mesh the input.
+
+use colmap_io::{Camera, Rigid3};
+use rayon::prelude::*;
+
+use crate::adam::{minimise, project_chroma, AdamSettings, StageReport, StopRule};
+use crate::energy::{EnergyTerms, Params, Problem, Weights};
+use crate::error::SolverError;
+use crate::model::{
+    diffuse_from_params, mirror_intensity_for_view, render3_at, specular_scalar_from_mirror,
+    ReflectionModel,
+};
+use crate::raster::{raster_from_mesh, RasterOptions};
+use crate::reduce::scatter_to_vertices;
+use crate::samples::{view_samples_from_raster, ImageRef, ViewSamples};
+use crate::sh::SH_COUNT;
+
+/// One view: its camera, pose and image.
+#[derive(Debug, Clone, Copy)]
+pub struct ViewInput<'a> {
+    /// The image's name (for messages).
+    pub name: &'a str,
+    /// Its camera (any COLMAP model; the image must have the camera's size).
+    pub camera: &'a Camera,
+    /// COLMAP's `cam_from_world` (world-to-camera) pose.
+    pub cam_from_world: Rigid3,
+    /// The image as linear RGB.
+    pub image: ImageRef<'a>,
+    /// Optional per-pixel flags of pixels known to be saturated (e.g. from the integer code values), in
+    /// addition to the linear threshold of [`Settings::saturation`].
+    pub saturated: Option<&'a [bool]>,
+}
+
+/// The scene to separate: a triangle mesh in the model's world frame and the views.
+#[derive(Debug, Clone)]
+pub struct SceneInput<'a> {
+    /// Vertex positions.
+    pub vertices: &'a [[f32; 3]],
+    /// Triangles (indices into `vertices`).
+    pub faces: &'a [[u32; 3]],
+    /// Vertex normals, when the mesh has them (computed from the faces otherwise).
+    pub normals: Option<&'a [[f32; 3]]>,
+    /// Vertex colours as linear RGB, when the mesh has them (the initial albedo).
+    pub colors: Option<&'a [[f32; 3]]>,
+    /// The views.
+    pub views: Vec<ViewInput<'a>>,
+}
+
+/// The settings of [`separate`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Settings {
+    /// `Mirror`: stage 1 only. `Dichromatic`: both stages (the paper).
+    pub model: ReflectionModel,
+    /// `λ_NN` (paper: 10).
+    pub lambda_nn: f64,
+    /// `λ_OSP` (paper: 1).
+    pub lambda_osp: f64,
+    /// Drop `E_NN`.
+    pub no_nn: bool,
+    /// Drop `E_OSP`.
+    pub no_osp: bool,
+    /// Skip stage 1: stage 2 starts from the initial state with `g = 0`.
+    pub no_mirror_init: bool,
+    /// Most Adam steps per stage.
+    pub max_iters: usize,
+    /// Stop when the mean relative decrease over the last 10 iterations is below this (paper: 1e-3);
+    /// 0 runs `max_iters` steps.
+    pub stop_tolerance: f64,
+    /// Linear saturation level: a pixel with a channel at or above it leaves the data terms.
+    pub saturation: f32,
+    /// Adam's hyper-parameters.
+    pub adam: AdamSettings,
+    /// Directions of the sphere on which `L ≥ 0` and `s ≥ 0` are asked (eq. 17).
+    pub sphere_directions: usize,
+    /// Rasterizer options.
+    pub raster: RasterOptions,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings {
+            model: ReflectionModel::Dichromatic,
+            lambda_nn: 10.0,
+            lambda_osp: 1.0,
+            no_nn: false,
+            no_osp: false,
+            no_mirror_init: false,
+            max_iters: 2000,
+            stop_tolerance: 1e-3,
+            saturation: 0.98,
+            adam: AdamSettings::default(),
+            sphere_directions: 4096,
+            raster: RasterOptions::default(),
+        }
+    }
+}
+
+impl Settings {
+    /// The term weights these settings ask for.
+    pub fn weights(&self) -> Weights {
+        Weights {
+            data: 1.0,
+            nn: if self.no_nn { 0.0 } else { self.lambda_nn },
+            osp: if self.no_osp { 0.0 } else { self.lambda_osp },
+        }
+    }
+
+    fn stop_rule(&self) -> StopRule {
+        StopRule {
+            tolerance: self.stop_tolerance,
+            max_iterations: self.max_iters,
+            ..StopRule::default()
+        }
+    }
+
+    fn validate(&self) -> Result<(), SolverError> {
+        let bad = |m: String| Err(SolverError::Settings(m));
+        if !(self.lambda_nn.is_finite() && self.lambda_nn >= 0.0) {
+            return bad(format!(
+                "λ_NN must be finite and ≥ 0, got {}",
+                self.lambda_nn
+            ));
+        }
+        if !(self.lambda_osp.is_finite() && self.lambda_osp >= 0.0) {
+            return bad(format!(
+                "λ_OSP must be finite and ≥ 0, got {}",
+                self.lambda_osp
+            ));
+        }
+        if self.saturation.is_nan() || self.saturation <= 0.0 {
+            return bad(format!(
+                "the saturation level must be > 0, got {}",
+                self.saturation
+            ));
+        }
+        if !self.stop_tolerance.is_finite() {
+            return bad("the stopping tolerance must be finite".to_string());
+        }
+        let a = &self.adam;
+        if !(a.learning_rate.is_finite() && a.learning_rate > 0.0) {
+            return bad(format!(
+                "the learning rate must be > 0, got {}",
+                a.learning_rate
+            ));
+        }
+        if !((0.0..1.0).contains(&a.beta1) && (0.0..1.0).contains(&a.beta2)) {
+            return bad("Adam's β1 and β2 must lie in [0, 1)".to_string());
+        }
+        if !(a.epsilon.is_finite() && a.epsilon > 0.0) {
+            return bad("Adam's ε must be > 0".to_string());
+        }
+        if self.sphere_directions == 0 {
+            return bad("at least one sphere direction is needed".to_string());
+        }
+        Ok(())
+    }
+}
+
+/// The separation of one view. Images are row-major, top row first; RGB ones interleaved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewSeparation {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// The specular intensity `g_j` per pixel (0 outside Ω_j); the specular image is `g_j · C`
+    /// ([`Separation::specular_image`]).
+    pub specular: Vec<f32>,
+    /// The highlight-free linear RGB image: `max(0, I − g C)` in Ω_j, the rendered diffuse in saturated
+    /// covered pixels, the input elsewhere.
+    pub highlight_free: Vec<f32>,
+    /// The rendered diffuse `D_j` (linear RGB) at every covered pixel, 0 elsewhere.
+    pub diffuse: Vec<f32>,
+    /// Pixels that see the mesh.
+    pub covered: usize,
+    /// Pixels in Ω_j (covered, not saturated).
+    pub usable: usize,
+    /// Covered pixels left out as saturated or not finite.
+    pub saturated: usize,
+}
+
+/// What [`separate`] found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Separation {
+    /// SH lighting coefficients `L_lm`.
+    pub light: [f64; SH_COUNT],
+    /// Light chromaticity `C` (`‖C‖ = 1`).
+    pub chroma: [f64; 3],
+    /// Diffuse albedo per vertex.
+    pub albedo: Vec<[f64; 3]>,
+    /// Mirror specular coefficient per vertex from stage 1 (0 where stage 1 did not run).
+    pub k: Vec<f64>,
+    /// Per view, in the input's order.
+    pub views: Vec<ViewSeparation>,
+    /// The stages run, in order, with their energy histories.
+    pub stages: Vec<StageReport>,
+}
+
+impl Separation {
+    /// The specular image `g_j · C` of view `view` (linear RGB, interleaved), built on demand to keep the
+    /// result's memory at one scalar per pixel.
+    pub fn specular_image(&self, view: usize) -> Option<Vec<f32>> {
+        let v = self.views.get(view)?;
+        let c = self.chroma.map(|x| x as f32);
+        Some(
+            v.specular
+                .iter()
+                .flat_map(|&g| c.map(|ch| g * ch))
+                .collect(),
+        )
+    }
+}
+
+/// Runs the separation; see [`separate_with_progress`].
+pub fn separate(input: &SceneInput<'_>, settings: &Settings) -> Result<Separation, SolverError> {
+    separate_with_progress(input, settings, &mut |_, _, _| {})
+}
+
+/// Runs the separation, calling `on_iteration(stage, iteration, terms)` at every evaluated point.
+pub fn separate_with_progress(
+    input: &SceneInput<'_>,
+    settings: &Settings,
+    on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
+) -> Result<Separation, SolverError> {
+    settings.validate()?;
+    let problem = problem_from_input(input, settings)?;
+    let vertex_count = problem.vertex_count();
+    let weights = settings.weights();
+    let stop = settings.stop_rule();
+
+    let white = [1.0 / 3.0_f64.sqrt(); 3];
+    let mut light = [0.0; SH_COUNT];
+    light[0] = 1.0;
+    let albedo = initial_albedo(&problem, input.colors, white);
+    let mut stages = Vec::new();
+
+    let run_mirror = settings.model == ReflectionModel::Mirror || !settings.no_mirror_init;
+    let mut params = Params {
+        light,
+        chroma: white,
+        albedo,
+        k: vec![0.0; vertex_count],
+        g: Vec::new(),
+    };
+    if run_mirror {
+        tracing::info!(
+            vertices = vertex_count,
+            pixels = problem.usable(),
+            "stage 1: mirror model"
+        );
+        let report = minimise(
+            &problem,
+            ReflectionModel::Mirror,
+            &mut params,
+            weights,
+            settings.adam,
+            stop,
+            on_iteration,
+        )?;
+        log_stage(&report);
+        stages.push(report);
+    }
+
+    // The mirror specular per vertex and view, rendered into the views (stage 2's initial g, or the
+    // output of a mirror-only run).
+    let mut sigma = vec![0.0; vertex_count];
+    let mirror_g: Vec<Vec<f32>> = problem
+        .views
+        .iter()
+        .map(|view| {
+            if run_mirror {
+                mirror_intensity_for_view(
+                    &problem.positions,
+                    &problem.normals,
+                    view,
+                    &params.light,
+                    &params.k,
+                    &mut sigma,
+                );
+                specular_scalar_from_mirror(view, &sigma)
+            } else {
+                vec![0.0; view.len()]
+            }
+        })
+        .collect();
+
+    let k = std::mem::take(&mut params.k);
+    let g = if settings.model == ReflectionModel::Dichromatic {
+        params.g = mirror_g;
+        tracing::info!(
+            from_mirror = run_mirror,
+            "stage 2: dichromatic model, fresh Adam state"
+        );
+        let report = minimise(
+            &problem,
+            ReflectionModel::Dichromatic,
+            &mut params,
+            weights,
+            settings.adam,
+            stop,
+            on_iteration,
+        )?;
+        log_stage(&report);
+        stages.push(report);
+        std::mem::take(&mut params.g)
+    } else {
+        mirror_g
+    };
+
+    let views = outputs(&problem, input, &params, &g);
+    Ok(Separation {
+        light: params.light,
+        chroma: params.chroma,
+        albedo: params.albedo,
+        k,
+        views,
+        stages,
+    })
+}
+
+fn log_stage(report: &StageReport) {
+    let first = report.history.first().map(|e| e.total).unwrap_or(f64::NAN);
+    let last = report.history.last().map(|e| e.total).unwrap_or(f64::NAN);
+    tracing::info!(
+        stage = report.model.name(),
+        iterations = report.iterations,
+        converged = report.converged,
+        objective_start = first,
+        objective_end = last,
+        "stage done"
+    );
+}
+
+/// Checks the input, rasterizes every view and keeps its usable pixels.
+fn problem_from_input(input: &SceneInput<'_>, settings: &Settings) -> Result<Problem, SolverError> {
+    if input.views.is_empty() {
+        return Err(SolverError::NoViews);
+    }
+    let vertex_count = input.vertices.len();
+    if vertex_count == 0 || input.faces.is_empty() {
+        return Err(SolverError::EmptyMesh {
+            vertices: vertex_count,
+            faces: input.faces.len(),
+        });
+    }
+    if vertex_count > u32::MAX as usize {
+        return Err(SolverError::Mesh(format!(
+            "{vertex_count} vertices exceed the solver's u32 vertex ids"
+        )));
+    }
+    for (what, len) in [
+        ("normals", input.normals.map(|n| n.len())),
+        ("colors", input.colors.map(|c| c.len())),
+    ] {
+        if let Some(len) = len {
+            if len != vertex_count {
+                return Err(SolverError::AttributeLength {
+                    what,
+                    vertices: vertex_count,
+                    len,
+                });
+            }
+        }
+    }
+    if let Some(f) = input
+        .faces
+        .iter()
+        .position(|f| f.iter().any(|&i| i as usize >= vertex_count))
+    {
+        return Err(SolverError::Mesh(format!(
+            "face {f} names a vertex beyond the mesh's {vertex_count} vertices"
+        )));
+    }
+    let normals = unit_normals(input.vertices, input.faces, input.normals);
+
+    let mut views = Vec::with_capacity(input.views.len());
+    for (j, view) in input.views.iter().enumerate() {
+        let pose = view.cam_from_world;
+        let raster = raster_from_mesh(
+            view.camera,
+            &pose.rotation_matrix(),
+            &pose.translation,
+            input.vertices,
+            input.faces,
+            &settings.raster,
+        )
+        .map_err(|cause| SolverError::Raster {
+            view: j,
+            name: view.name.to_string(),
+            cause,
+        })?;
+        let samples = view_samples_from_raster(
+            &raster,
+            input.faces,
+            vertex_count,
+            view.image,
+            view.saturated,
+            settings.saturation,
+            pose.inverse().translation,
+        )
+        .map_err(|message| SolverError::View {
+            view: j,
+            name: view.name.to_string(),
+            message,
+        })?;
+        tracing::debug!(
+            view = view.name,
+            covered = samples.covered,
+            usable = samples.len(),
+            "view sampled"
+        );
+        views.push(samples);
+    }
+    let covered: usize = views.iter().map(|v| v.covered).sum();
+    if covered == 0 {
+        return Err(SolverError::NotSeen);
+    }
+    if views.iter().all(|v| v.is_empty()) {
+        return Err(SolverError::AllSaturated {
+            covered,
+            threshold: settings.saturation,
+        });
+    }
+    Ok(Problem::new(
+        input.vertices.to_vec(),
+        normals,
+        views,
+        settings.sphere_directions,
+    ))
+}
+
+/// Unit vertex normals: the given ones renormalised, else (and where a given one is unusable) the
+/// area-weighted mean of the adjacent faces' normals; `+z` for a vertex with neither.
+fn unit_normals(
+    vertices: &[[f32; 3]],
+    faces: &[[u32; 3]],
+    given: Option<&[[f32; 3]]>,
+) -> Vec<[f32; 3]> {
+    let normalise = |n: [f64; 3]| {
+        let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        (len > 0.0 && len.is_finite()).then(|| n.map(|c| (c / len) as f32))
+    };
+    let mut out: Vec<Option<[f32; 3]>> = match given {
+        Some(n) => n.iter().map(|&v| normalise(v.map(f64::from))).collect(),
+        None => vec![None; vertices.len()],
+    };
+    if out.iter().any(Option::is_none) {
+        let mut sum = vec![[0.0f64; 3]; vertices.len()];
+        for f in faces {
+            let p = f.map(|i| vertices[i as usize].map(f64::from));
+            let e1 = [0, 1, 2].map(|k| p[1][k] - p[0][k]);
+            let e2 = [0, 1, 2].map(|k| p[2][k] - p[0][k]);
+            // The cross product's length is twice the area: area weighting for free.
+            let n = [
+                e1[1] * e2[2] - e1[2] * e2[1],
+                e1[2] * e2[0] - e1[0] * e2[2],
+                e1[0] * e2[1] - e1[1] * e2[0],
+            ];
+            for &i in f {
+                for k in 0..3 {
+                    sum[i as usize][k] += n[k];
+                }
+            }
+        }
+        for (o, s) in out.iter_mut().zip(&sum) {
+            if o.is_none() {
+                *o = normalise(*s);
+            }
+        }
+    }
+    out.into_iter()
+        .map(|n| n.unwrap_or([0.0, 0.0, 1.0]))
+        .collect()
+}
+
+/// The initial albedo (see the module documentation): mesh colour / C, or the barycentric-weighted mean of
+/// the vertex's observations / C.
+fn initial_albedo(
+    problem: &Problem,
+    colors: Option<&[[f32; 3]]>,
+    chroma: [f64; 3],
+) -> Vec<[f64; 3]> {
+    let over_c = |c: [f64; 3]| [0, 1, 2].map(|k| c[k] / chroma[k]);
+    if let Some(colors) = colors {
+        return colors
+            .iter()
+            .map(|c| over_c(c.map(|x| if x.is_finite() { f64::from(x) } else { 0.0 })))
+            .collect();
+    }
+    let vertex_count = problem.vertex_count();
+    let mut total = vec![[0.0f64; 4]; vertex_count];
+    let mut acc = vec![[0.0f64; 4]; vertex_count];
+    let mut scratch = Vec::new();
+    let mut global = [0.0f64; 4];
+    for view in &problem.views {
+        acc.par_iter_mut().for_each(|x| *x = [0.0; 4]);
+        scatter_to_vertices(
+            view,
+            &mut scratch,
+            None,
+            &mut acc,
+            |c, local, _| {
+                let mut sum = [0.0f64; 4];
+                for s in view.chunk_range(c) {
+                    let w = view.weights(s);
+                    let rgb = view.rgb[s].map(f64::from);
+                    for t in 0..3 {
+                        let slot = &mut local[view.corner[s][t] as usize];
+                        for k in 0..3 {
+                            slot[k] += w[t] * rgb[k];
+                        }
+                        slot[3] += w[t];
+                    }
+                    for k in 0..3 {
+                        sum[k] += rgb[k];
+                    }
+                    sum[3] += 1.0;
+                }
+                sum
+            },
+            |sum| crate::reduce::add_into(&mut global, &sum),
+        );
+        total.par_iter_mut().zip(acc.par_iter()).for_each(|(t, a)| {
+            for k in 0..4 {
+                t[k] += a[k];
+            }
+        });
+    }
+    let mean_all = [0, 1, 2].map(|k| global[k] / global[3].max(1.0));
+    total
+        .into_iter()
+        .map(|t| {
+            if t[3] > 1e-12 {
+                over_c([0, 1, 2].map(|k| t[k] / t[3]))
+            } else {
+                over_c(mean_all)
+            }
+        })
+        .collect()
+}
+
+/// The output images of every view.
+fn outputs(
+    problem: &Problem,
+    input: &SceneInput<'_>,
+    params: &Params,
+    g: &[Vec<f32>],
+) -> Vec<ViewSeparation> {
+    let vertex_count = problem.vertex_count();
+    let mut shading = vec![0.0; vertex_count];
+    let mut diffuse = vec![[0.0; 3]; vertex_count];
+    diffuse_from_params(
+        &problem.normals,
+        &params.light,
+        &params.chroma,
+        &params.albedo,
+        &mut shading,
+        &mut diffuse,
+    );
+    let chroma = project_chroma(params.chroma);
+    problem
+        .views
+        .iter()
+        .zip(&input.views)
+        .zip(g)
+        .map(|((view, view_in), g)| view_output(view, view_in.image, &diffuse, chroma, g))
+        .collect()
+}
+
+/// One view's images, written row by row in parallel (samples are in pixel order, so each row's samples
+/// are a contiguous range found by bisection).
+fn view_output(
+    view: &ViewSamples,
+    image: ImageRef<'_>,
+    diffuse: &[[f64; 3]],
+    chroma: [f64; 3],
+    g: &[f32],
+) -> ViewSeparation {
+    let width = view.width as usize;
+    let pixels = width * view.height as usize;
+    let mut specular = vec![0.0f32; pixels];
+    let mut highlight_free = image.data.to_vec();
+    let mut diffuse_image = vec![0.0f32; 3 * pixels];
+    if width > 0 {
+        specular
+            .par_chunks_mut(width)
+            .zip(highlight_free.par_chunks_mut(3 * width))
+            .zip(diffuse_image.par_chunks_mut(3 * width))
+            .enumerate()
+            .for_each(|(row, ((spec, free), diff))| {
+                let lo = (row * width) as u32;
+                let hi = lo + width as u32;
+                let range = |pix: &[u32]| {
+                    let a = pix.partition_point(|&p| p < lo);
+                    a..a + pix[a..].partition_point(|&p| p < hi)
+                };
+                for s in range(&view.pixel) {
+                    let x = (view.pixel[s] - lo) as usize;
+                    let d = render3_at(view.vertex_ids(s), view.bary[s], diffuse);
+                    let gs = g[s];
+                    spec[x] = gs;
+                    for c in 0..3 {
+                        let i = f64::from(view.rgb[s][c]);
+                        free[3 * x + c] = (i - f64::from(gs) * chroma[c]).max(0.0) as f32;
+                        diff[3 * x + c] = d[c] as f32;
+                    }
+                }
+                let sat = &view.saturated;
+                for s in range(&sat.pixel) {
+                    let x = (sat.pixel[s] - lo) as usize;
+                    let d = render3_at(sat.vertices[s], sat.bary[s], diffuse);
+                    for c in 0..3 {
+                        free[3 * x + c] = d[c].max(0.0) as f32;
+                        diff[3 * x + c] = d[c] as f32;
+                    }
+                }
+            });
+    }
+    ViewSeparation {
+        width: view.width,
+        height: view.height,
+        specular,
+        highlight_free,
+        diffuse: diffuse_image,
+        covered: view.covered,
+        usable: view.len(),
+        saturated: view.saturated.pixel.len(),
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
+mod tests {
+    use super::*;
+    use crate::samples::ImageRef;
+    use crate::test_scene::{look_at, model_scene, ModelScene};
+
+    fn angle_degrees(a: [f64; 3], b: [f64; 3]) -> f64 {
+        let d = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+            / ((a.iter().map(|x| x * x).sum::<f64>() * b.iter().map(|x| x * x).sum::<f64>())
+                .sqrt());
+        d.clamp(-1.0, 1.0).acos().to_degrees()
+    }
+
+    /// RMSE over the covered pixels of every view between an image set and the true diffuse.
+    fn rmse_to_diffuse(scene: &ModelScene, images: &[&[f32]]) -> f64 {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (j, img) in images.iter().enumerate() {
+            for (p, &cov) in scene.coverage[j].iter().enumerate() {
+                if cov {
+                    for c in 0..3 {
+                        sum += (f64::from(img[3 * p + c]) - f64::from(scene.diffuse[j][3 * p + c]))
+                            .powi(2);
+                        n += 1;
+                    }
+                }
+            }
+        }
+        (sum / n as f64).sqrt()
+    }
+
+    #[test]
+    fn stage_one_recovers_the_chromaticity_and_fits_the_images() {
+        let scene = model_scene(4, 5, 64);
+        let settings = Settings {
+            model: ReflectionModel::Mirror,
+            max_iters: 1500,
+            stop_tolerance: 0.0,
+            ..Settings::default()
+        };
+        let out = separate(&scene.input(), &settings).unwrap();
+        assert_eq!(out.stages.len(), 1);
+        let h = &out.stages[0].history;
+        let (first, last) = (h[0].data, h.last().unwrap().data);
+        let angle = angle_degrees(out.chroma, scene.chroma);
+        eprintln!(
+            "E0 {first:e} -> {last:e}, C {:?} vs {:?}: {angle:.3}°",
+            out.chroma, scene.chroma
+        );
+        assert!(angle < 2.0, "C off by {angle}°");
+        assert!(last < first / 50.0, "E0 {first} -> {last}");
+        // Mirror-only output removes stage 1's specular.
+        let free: Vec<&[f32]> = out
+            .views
+            .iter()
+            .map(|v| v.highlight_free.as_slice())
+            .collect();
+        let input: Vec<&[f32]> = scene.images.iter().map(|v| v.as_slice()).collect();
+        let (before, after) = (
+            rmse_to_diffuse(&scene, &input),
+            rmse_to_diffuse(&scene, &free),
+        );
+        eprintln!("RMSE to the true diffuse: input {before}, mirror {after}");
+        assert!(after < 0.5 * before);
+    }
+
+    #[test]
+    fn stage_two_output_is_closer_to_the_true_diffuse_than_the_input() {
+        let scene = model_scene(4, 5, 64);
+        let settings = Settings {
+            max_iters: 1000,
+            ..Settings::default()
+        };
+        let out = separate(&scene.input(), &settings).unwrap();
+        assert_eq!(out.stages.len(), 2);
+        assert_eq!(out.stages[0].model, ReflectionModel::Mirror);
+        assert_eq!(out.stages[1].model, ReflectionModel::Dichromatic);
+        for st in &out.stages {
+            eprintln!(
+                "{}: {} iterations (converged {}), objective {:e} -> {:e}",
+                st.model.name(),
+                st.iterations,
+                st.converged,
+                st.history[0].total,
+                st.history.last().unwrap().total
+            );
+        }
+        let free: Vec<&[f32]> = out
+            .views
+            .iter()
+            .map(|v| v.highlight_free.as_slice())
+            .collect();
+        let input: Vec<&[f32]> = scene.images.iter().map(|v| v.as_slice()).collect();
+        let (before, after) = (
+            rmse_to_diffuse(&scene, &input),
+            rmse_to_diffuse(&scene, &free),
+        );
+        eprintln!("RMSE to the true diffuse: input {before}, dichromatic {after}");
+        assert!(after < before, "{after} >= {before}");
+        // Stage 2 starts where stage 1 left the specular: its first data term equals stage 1's last.
+        let e1 = out.stages[0].history.last().unwrap().data;
+        let e2 = out.stages[1].history[0].data;
+        assert!((e1 - e2).abs() < 1e-6 * e1.max(1e-9) + 1e-9, "{e1} vs {e2}");
+    }
+
+    fn quick() -> Settings {
+        Settings {
+            max_iters: 4,
+            sphere_directions: 256,
+            ..Settings::default()
+        }
+    }
+
+    #[test]
+    fn outputs_follow_the_masks_and_saturation() {
+        let mut scene = model_scene(2, 3, 32);
+        let covered: Vec<usize> = (0..scene.coverage[0].len())
+            .filter(|&p| scene.coverage[0][p])
+            .collect();
+        let (hot, masked) = (covered[covered.len() / 2], covered[covered.len() / 3]);
+        scene.images[0][3 * hot + 1] = 0.99;
+        let outside = scene.coverage[0].iter().position(|c| !c).unwrap();
+        let mut mask = vec![false; scene.coverage[0].len()];
+        mask[masked] = true;
+        let mut input = scene.input();
+        input.views[0].saturated = Some(&mask);
+        let out = separate(&input, &quick()).unwrap();
+        let v = &out.views[0];
+        assert_eq!(v.covered, covered.len());
+        assert_eq!(v.saturated, 2);
+        assert_eq!(v.usable, covered.len() - 2);
+        for (j, view) in out.views.iter().enumerate() {
+            let n = scene.coverage[j].iter().filter(|&&c| c).count();
+            assert_eq!(view.covered, n);
+            assert_eq!(view.specular.len(), 32 * 32);
+            assert_eq!(view.highlight_free.len(), 3 * 32 * 32);
+        }
+        for p in [hot, masked] {
+            assert_eq!(v.specular[p], 0.0);
+            for c in 0..3 {
+                assert_eq!(v.highlight_free[3 * p + c], v.diffuse[3 * p + c].max(0.0));
+            }
+        }
+        for c in 0..3 {
+            assert_eq!(
+                v.highlight_free[3 * outside + c],
+                scene.images[0][3 * outside + c]
+            );
+            assert_eq!(v.diffuse[3 * outside + c], 0.0);
+        }
+        assert_eq!(v.specular[outside], 0.0);
+        let spec = out.specular_image(0).unwrap();
+        let p = covered[5];
+        for c in 0..3 {
+            let expect =
+                (scene.images[0][3 * p + c] - v.specular[p] * out.chroma[c] as f32).max(0.0);
+            assert!((v.highlight_free[3 * p + c] - expect).abs() < 1e-6);
+            assert_eq!(spec[3 * p + c], v.specular[p] * out.chroma[c] as f32);
+        }
+        assert!(out.specular_image(3).is_none());
+    }
+
+    #[test]
+    fn skipping_the_mirror_stage_starts_stage_two_with_zero_specular() {
+        let scene = model_scene(2, 3, 32);
+        let settings = Settings {
+            no_mirror_init: true,
+            ..quick()
+        };
+        let out = separate(&scene.input(), &settings).unwrap();
+        assert_eq!(out.stages.len(), 1);
+        assert_eq!(out.stages[0].model, ReflectionModel::Dichromatic);
+        assert!(out.k.iter().all(|&k| k == 0.0));
+        assert_eq!(out.stages[0].history.len(), out.stages[0].iterations + 1);
+        // Without E_NN and E_OSP the objective is the data term alone.
+        let settings = Settings {
+            no_nn: true,
+            no_osp: true,
+            ..settings
+        };
+        let out = separate(&scene.input(), &settings).unwrap();
+        for e in &out.stages[0].history {
+            assert_eq!(e.total, e.data);
+        }
+    }
+
+    #[test]
+    fn initial_albedo_is_the_mesh_colour_over_c_or_the_mean_observation() {
+        let scene = model_scene(2, 3, 32);
+        let colors: Vec<[f32; 3]> = (0..scene.vertices.len())
+            .map(|i| [0.2, 0.3, (i % 7) as f32 / 10.0])
+            .collect();
+        let mut input = scene.input();
+        input.colors = Some(&colors);
+        let settings = Settings {
+            max_iters: 0,
+            ..quick()
+        };
+        let out = separate(&input, &settings).unwrap();
+        let s3 = 3.0_f64.sqrt();
+        for (a, c) in out.albedo.iter().zip(&colors) {
+            for ch in 0..3 {
+                assert!((a[ch] - f64::from(c[ch]) * s3).abs() < 1e-6);
+            }
+        }
+        // Without colours: the barycentric-weighted mean of the vertex's observations, over C.
+        let problem = problem_from_input(&scene.input(), &settings).unwrap();
+        let albedo = initial_albedo(&problem, None, [1.0 / s3; 3]);
+        let mut num = vec![[0.0f64; 3]; problem.vertex_count()];
+        let mut den = vec![0.0f64; problem.vertex_count()];
+        for view in &problem.views {
+            for s in 0..view.len() {
+                let (ids, w) = (view.vertex_ids(s), view.weights(s));
+                for t in 0..3 {
+                    for (n, &o) in num[ids[t] as usize].iter_mut().zip(&view.rgb[s]) {
+                        *n += w[t] * f64::from(o);
+                    }
+                    den[ids[t] as usize] += w[t];
+                }
+            }
+        }
+        for v in 0..problem.vertex_count() {
+            if den[v] > 0.0 {
+                for ch in 0..3 {
+                    assert!((albedo[v][ch] - num[v][ch] / den[v] * s3).abs() < 1e-9);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn impossible_inputs_are_clear_errors() {
+        let scene = model_scene(1, 2, 16);
+        let settings = quick();
+
+        let mut input = scene.input();
+        input.views.clear();
+        assert_eq!(
+            separate(&input, &settings).unwrap_err(),
+            SolverError::NoViews
+        );
+
+        // Cameras looking away from the mesh.
+        let mut input = scene.input();
+        for v in input.views.iter_mut() {
+            v.cam_from_world = look_at([0.0, 0.0, 5.0], [0.0, 0.0, 10.0]);
+        }
+        let err = separate(&input, &settings).unwrap_err();
+        assert_eq!(err, SolverError::NotSeen);
+        assert!(err.to_string().contains("coordinate frame"));
+
+        let all_hot = Settings {
+            saturation: 1e-6,
+            ..quick()
+        };
+        assert!(matches!(
+            separate(&scene.input(), &all_hot).unwrap_err(),
+            SolverError::AllSaturated { .. }
+        ));
+
+        let mut input = scene.input();
+        input.views[1].image = ImageRef {
+            width: 15,
+            height: 16,
+            data: &scene.images[1][..3 * 15 * 16],
+        };
+        let err = separate(&input, &settings).unwrap_err();
+        assert!(matches!(err, SolverError::View { view: 1, .. }), "{err}");
+        assert!(err.to_string().contains("view1.png"));
+
+        let mut input = scene.input();
+        input.views[0].image.data = &scene.images[0][..10];
+        assert!(matches!(
+            separate(&input, &settings).unwrap_err(),
+            SolverError::View { view: 0, .. }
+        ));
+
+        let mut input = scene.input();
+        let normals = vec![[0.0f32, 0.0, 1.0]; 3];
+        input.normals = Some(&normals);
+        assert!(matches!(
+            separate(&input, &settings).unwrap_err(),
+            SolverError::AttributeLength {
+                what: "normals",
+                ..
+            }
+        ));
+
+        let mut input = scene.input();
+        let bad_faces = vec![[0u32, 1, 99_999]];
+        input.faces = &bad_faces;
+        assert!(matches!(
+            separate(&input, &settings).unwrap_err(),
+            SolverError::Mesh(_)
+        ));
+        input.faces = &[];
+        assert!(matches!(
+            separate(&input, &settings).unwrap_err(),
+            SolverError::EmptyMesh { .. }
+        ));
+
+        let mut cam = scene.cameras[0].clone();
+        cam.params.pop();
+        let mut input = scene.input();
+        input.views[0].camera = &cam;
+        assert!(matches!(
+            separate(&input, &settings).unwrap_err(),
+            SolverError::Raster { view: 0, .. }
+        ));
+
+        for bad in [
+            Settings {
+                lambda_nn: -1.0,
+                ..quick()
+            },
+            Settings {
+                lambda_osp: f64::NAN,
+                ..quick()
+            },
+            Settings {
+                saturation: 0.0,
+                ..quick()
+            },
+            Settings {
+                sphere_directions: 0,
+                ..quick()
+            },
+        ] {
+            assert!(matches!(
+                separate(&scene.input(), &bad).unwrap_err(),
+                SolverError::Settings(_)
+            ));
+        }
+    }
+
+    #[test]
+    fn normals_are_computed_or_repaired() {
+        let (v, f) = crate::test_scene::icosphere(1);
+        let computed = unit_normals(&v, &f, None);
+        for (n, p) in computed.iter().zip(&v) {
+            // On a sphere the area-weighted normal is close to the radius.
+            let d: f32 = (0..3).map(|k| n[k] * p[k]).sum();
+            assert!(d > 0.98, "{d}");
+        }
+        let mut given = vec![[0.0f32, 0.0, 2.0]; v.len()];
+        given[3] = [0.0; 3];
+        given[4] = [f32::NAN, 0.0, 0.0];
+        let fixed = unit_normals(&v, &f, Some(&given));
+        assert_eq!(fixed[0], [0.0, 0.0, 1.0]);
+        assert_eq!(fixed[3], computed[3]);
+        assert_eq!(fixed[4], computed[4]);
+    }
+
+    /// Rough cost of one iteration at a larger size (run by hand: `cargo test -p hlr-solver --release
+    /// timing_ -- --ignored --nocapture`).
+    #[test]
+    #[ignore]
+    fn timing_four_megapixel_views() {
+        let scene = model_scene(6, 4, 1024);
+        let input = scene.input();
+        let t0 = std::time::Instant::now();
+        let problem = problem_from_input(&input, &Settings::default()).unwrap();
+        let prep = t0.elapsed();
+        let mut params = Params {
+            light: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            chroma: [1.0 / 3.0_f64.sqrt(); 3],
+            albedo: vec![[0.5; 3]; problem.vertex_count()],
+            k: vec![0.1; problem.vertex_count()],
+            g: Vec::new(),
+        };
+        let mut scratch = crate::energy::Scratch::new(&problem);
+        let mut grad = params.zeros_like();
+        let w = Settings::default().weights();
+        let t1 = std::time::Instant::now();
+        let iters = 10;
+        for _ in 0..iters {
+            crate::energy::energy_and_gradient(
+                &problem,
+                ReflectionModel::Mirror,
+                &params,
+                w,
+                &mut scratch,
+                &mut grad,
+            );
+        }
+        let mirror = t1.elapsed() / iters;
+        params.k.clear();
+        params.g = problem.views.iter().map(|v| vec![0.1; v.len()]).collect();
+        let mut grad = params.zeros_like();
+        let t2 = std::time::Instant::now();
+        for _ in 0..iters {
+            crate::energy::energy_and_gradient(
+                &problem,
+                ReflectionModel::Dichromatic,
+                &params,
+                w,
+                &mut scratch,
+                &mut grad,
+            );
+        }
+        let dichromatic = t2.elapsed() / iters;
+        eprintln!(
+            "{} samples, {} vertices, {} threads: sampling {prep:?}, mirror {mirror:?}/iter, dichromatic {dichromatic:?}/iter",
+            problem.usable(),
+            problem.vertex_count(),
+            rayon::current_num_threads()
+        );
+    }
+}
