@@ -8,17 +8,32 @@
 //! `hlr-stage`), or any write into a folder the caller did not name.
 
 pub mod camera;
+pub mod database;
 pub mod error;
+pub mod image_file;
+pub mod mesh;
 pub mod pose;
 pub mod sparse;
+pub mod srgb;
 pub mod workspace;
 
 pub use camera::{Camera, CameraModel};
+pub use database::{
+    image_ids_from_pair_id, pair_id_from_image_ids, Database, DatabaseSchema, DatabaseWriter,
+    DbFrame, DbFrameData, DbImage, DbImagePrior, DbRig, DbRigSensor, Descriptors, Keypoints,
+    PairMatches, PosePrior, TwoViewGeometry,
+};
 pub use error::{Error, Result};
+pub use image_file::{
+    check_dimensions, check_size, image_dimensions, read_image, write_exr, write_image, Encoding,
+    FileFormat, ImageInfo, RgbImage,
+};
+pub use mesh::{read_ply, write_ply, Mesh};
 pub use pose::Rigid3;
 pub use sparse::{
     detect_format, detect_text_dialect, read_binary, read_reconstruction, read_text, write_binary,
     write_text, write_text_dialect, DataId, Frame, Image, Point2D, Point3D, Reconstruction, Rig,
     RigSensor, SensorId, SensorType, SparseFormat, TextDialect, TrackElement,
 };
+pub use srgb::{linear_from_srgb, srgb_from_linear};
 pub use workspace::{Layout, Workspace, WorkspaceOverrides};

@@ -11,6 +11,8 @@ pub mod adam;
 pub mod energy;
 /// Why a separation cannot run.
 pub mod error;
+/// Evaluation metrics: per-view RMSE and SSIM (Wang et al. 2004, as scikit-image), SD/RSD across views.
+pub mod metrics;
 /// Paper eq. (5)-(11): diffuse, mirror and dichromatic reflection models, and the rendering R_j.
 pub mod model;
 /// Section 4.4: the two-stage separation from mesh, cameras and images to highlight-free images.

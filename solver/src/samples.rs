@@ -41,6 +41,16 @@ pub struct ImageRef<'a> {
     pub data: &'a [f32],
 }
 
+impl<'a> From<&'a colmap_io::RgbImage> for ImageRef<'a> {
+    fn from(image: &'a colmap_io::RgbImage) -> Self {
+        ImageRef {
+            width: image.width,
+            height: image.height,
+            data: &image.data,
+        }
+    }
+}
+
 /// Covered pixels left out of the data terms: saturated (a channel at or above the threshold, or marked by
 /// the caller's mask) or not finite. Kept so the output can show the rendered diffuse there.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -365,6 +375,17 @@ mod tests {
         let s = view_samples_from_raster(&raster, &faces, 4, img, None, 0.5, [0.0; 3]).unwrap();
         assert!(s.is_empty());
         assert_eq!(s.saturated.pixel.len(), 6);
+    }
+
+    #[test]
+    fn an_rgb_image_lends_itself_as_a_view() {
+        let image = colmap_io::RgbImage {
+            width: 2,
+            height: 1,
+            data: vec![0.5; 6],
+        };
+        let view = ImageRef::from(&image);
+        assert_eq!((view.width, view.height, view.data.len()), (2, 1, 6));
     }
 
     #[test]
