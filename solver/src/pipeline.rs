@@ -73,14 +73,17 @@ pub struct Settings {
     pub no_nn: bool,
     /// Drop `E_OSP`.
     pub no_osp: bool,
-    /// Skip stage 1: stage 2 starts from the initial state with `g = 0`.
+    /// Skip stage 1: stage 2 starts from the initial state with `g = 0` (only for `Dichromatic`; a
+    /// mirror-only run always runs stage 1).
     pub no_mirror_init: bool,
     /// Most Adam steps per stage.
     pub max_iters: usize,
     /// Stop when the mean relative decrease over the last 10 iterations is below this (paper: 1e-3);
     /// 0 runs `max_iters` steps.
     pub stop_tolerance: f64,
-    /// Linear saturation level: a pixel with a channel at or above it leaves the data terms.
+    /// Linear saturation level: a pixel with a channel at or above it leaves the data terms. The default
+    /// 0.98 is "0.98 of full scale" for linear input; for sRGB-encoded input the caller passes
+    /// `linear_from_srgb(0.98)` (or a per-pixel mask in [`ViewInput::saturated`]).
     pub saturation: f32,
     /// Adam's hyper-parameters.
     pub adam: AdamSettings,
@@ -1049,5 +1052,25 @@ mod tests {
             problem.vertex_count(),
             rayon::current_num_threads()
         );
+    }
+
+    #[test]
+    fn the_separation_does_not_depend_on_the_thread_count() {
+        // 10242 vertices (two merge blocks) and two sample chunks per view.
+        let scene = model_scene(5, 3, 128);
+        let settings = Settings {
+            max_iters: 3,
+            ..quick()
+        };
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| separate(&scene.input(), &settings).unwrap())
+        };
+        let (one, three) = (run(1), run(3));
+        assert!(one.views[0].usable > crate::samples::SAMPLE_CHUNK);
+        assert_eq!(one, three);
     }
 }

@@ -30,7 +30,7 @@ pub const SAMPLE_CHUNK: usize = 4096;
 const _: () = assert!(3 * SAMPLE_CHUNK <= u16::MAX as usize + 1);
 
 /// A borrowed linear RGB image: `data` is interleaved RGB, row-major, top row first, `3 × width × height`
-/// values (the layout of `colmap_io::RgbImage`).
+/// values (the layout of `colmap_io::RgbImage`, which converts with `ImageRef::from(&image)`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImageRef<'a> {
     /// Width in pixels.
