@@ -1,0 +1,426 @@
+//! Small scenes built in the tests: an icosphere seen by a ring of pinhole cameras, with images that either
+//! follow the solver's own model exactly (to check that the method recovers what it should) or are random
+//! (for the gradient checks).
+
+use std::collections::HashMap;
+
+use colmap_io::{Camera, CameraModel, Rigid3};
+
+use crate::energy::Problem;
+use crate::raster::{raster_from_mesh, RasterOptions};
+use crate::samples::{view_samples_from_raster, ImageRef};
+use crate::sh::{fibonacci_sphere, sh_basis, SH_COUNT};
+
+/// SplitMix64: a small deterministic generator, enough for test data.
+pub struct Rng(u64);
+
+impl Rng {
+    /// A generator from a seed.
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed.wrapping_add(0x9e37_79b9_7f4a_7c15))
+    }
+
+    /// Uniform in [0, 1).
+    pub fn unit(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Uniform in [lo, hi).
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.unit()
+    }
+}
+
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+fn unit(p: [f64; 3]) -> [f64; 3] {
+    let n = dot(p, p).sqrt();
+    p.map(|a| a / n)
+}
+
+/// A unit icosphere: the icosahedron with every triangle split in four `levels` times, faces CCW outward.
+/// `levels` 4 gives 2562 vertices.
+pub fn icosphere(levels: u32) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+    let g = (1.0 + 5.0_f64.sqrt()) / 2.0;
+    let mut v: Vec<[f64; 3]> = [
+        [-1.0, g, 0.0],
+        [1.0, g, 0.0],
+        [-1.0, -g, 0.0],
+        [1.0, -g, 0.0],
+        [0.0, -1.0, g],
+        [0.0, 1.0, g],
+        [0.0, -1.0, -g],
+        [0.0, 1.0, -g],
+        [g, 0.0, -1.0],
+        [g, 0.0, 1.0],
+        [-g, 0.0, -1.0],
+        [-g, 0.0, 1.0],
+    ]
+    .map(unit)
+    .to_vec();
+    let mut faces: Vec<[u32; 3]> = vec![
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    for _ in 0..levels {
+        let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
+        let mut next = Vec::with_capacity(faces.len() * 4);
+        for f in &faces {
+            let mut m = [0u32; 3];
+            for k in 0..3 {
+                let (a, b) = (f[k], f[(k + 1) % 3]);
+                m[k] = *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
+                    let (pa, pb) = (v[a as usize], v[b as usize]);
+                    v.push(unit([0, 1, 2].map(|i| pa[i] + pb[i])));
+                    (v.len() - 1) as u32
+                });
+            }
+            next.push([f[0], m[0], m[2]]);
+            next.push([f[1], m[1], m[0]]);
+            next.push([f[2], m[2], m[1]]);
+            next.push([m[0], m[1], m[2]]);
+        }
+        faces = next;
+    }
+    for f in faces.iter_mut() {
+        let p = f.map(|i| v[i as usize]);
+        let n = cross(
+            [0, 1, 2].map(|k| p[1][k] - p[0][k]),
+            [0, 1, 2].map(|k| p[2][k] - p[0][k]),
+        );
+        if dot(n, p[0]) < 0.0 {
+            f.swap(1, 2);
+        }
+    }
+    (v.iter().map(|p| p.map(|a| a as f32)).collect(), faces)
+}
+
+/// The unit quaternion `(w, x, y, z)` of a rotation matrix (Shepperd's method).
+pub fn quaternion_from_matrix(r: &[[f64; 3]; 3]) -> [f64; 4] {
+    let tr = r[0][0] + r[1][1] + r[2][2];
+    if tr > 0.0 {
+        let s = (tr + 1.0).sqrt() * 2.0;
+        [
+            0.25 * s,
+            (r[2][1] - r[1][2]) / s,
+            (r[0][2] - r[2][0]) / s,
+            (r[1][0] - r[0][1]) / s,
+        ]
+    } else if r[0][0] > r[1][1] && r[0][0] > r[2][2] {
+        let s = (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt() * 2.0;
+        [
+            (r[2][1] - r[1][2]) / s,
+            0.25 * s,
+            (r[0][1] + r[1][0]) / s,
+            (r[0][2] + r[2][0]) / s,
+        ]
+    } else if r[1][1] > r[2][2] {
+        let s = (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt() * 2.0;
+        [
+            (r[0][2] - r[2][0]) / s,
+            (r[0][1] + r[1][0]) / s,
+            0.25 * s,
+            (r[1][2] + r[2][1]) / s,
+        ]
+    } else {
+        let s = (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt() * 2.0;
+        [
+            (r[1][0] - r[0][1]) / s,
+            (r[0][2] + r[2][0]) / s,
+            (r[1][2] + r[2][1]) / s,
+            0.25 * s,
+        ]
+    }
+}
+
+/// `cam_from_world` of a camera at `centre` looking at `target` (COLMAP frame: x right, y down, z forward),
+/// with world +z as "up".
+pub fn look_at(centre: [f64; 3], target: [f64; 3]) -> Rigid3 {
+    let z = unit([0, 1, 2].map(|k| target[k] - centre[k]));
+    let up = if z[2].abs() > 0.95 {
+        [0.0, 1.0, 0.0]
+    } else {
+        [0.0, 0.0, 1.0]
+    };
+    let x = unit(cross(z, up));
+    let y = cross(z, x);
+    let r = [x, y, z];
+    let t = [0, 1, 2].map(|i| -dot(r[i], centre));
+    let pose = Rigid3 {
+        rotation: quaternion_from_matrix(&r),
+        translation: t,
+    };
+    debug_assert!({
+        let m = pose.rotation_matrix();
+        (0..3).all(|i| (0..3).all(|j| (m[i][j] - r[i][j]).abs() < 1e-9))
+    });
+    pose
+}
+
+/// A square PINHOLE camera of `size` pixels and focal `f`, principal point at the centre.
+pub fn pinhole(camera_id: u32, size: u64, f: f64) -> Camera {
+    Camera {
+        camera_id,
+        model: CameraModel::Pinhole,
+        width: size,
+        height: size,
+        params: vec![f, f, size as f64 / 2.0, size as f64 / 2.0],
+    }
+}
+
+/// `count` camera centres around the unit sphere at distance `distance`, alternating above and below the
+/// equator.
+pub fn ring_centres(count: usize, distance: f64) -> Vec<[f64; 3]> {
+    (0..count)
+        .map(|i| {
+            let phi = 2.0 * std::f64::consts::PI * i as f64 / count as f64;
+            let elev: f64 = if i % 2 == 0 { 0.35 } else { -0.25 };
+            let (c, s) = (elev.cos(), elev.sin());
+            [
+                distance * c * phi.cos(),
+                distance * c * phi.sin(),
+                distance * s,
+            ]
+        })
+        .collect()
+}
+
+/// The SH coefficients of `f` by Fibonacci quadrature (exact up to quadrature error for a function of
+/// order ≤ 2).
+pub fn sh_project(f: impl Fn([f64; 3]) -> f64) -> [f64; SH_COUNT] {
+    let n = 40_000;
+    let w = 4.0 * std::f64::consts::PI / n as f64;
+    let mut out = [0.0; SH_COUNT];
+    for d in fibonacci_sphere(n) {
+        let y = sh_basis(d);
+        let v = f(d);
+        for i in 0..SH_COUNT {
+            out[i] += w * v * y[i];
+        }
+    }
+    out
+}
+
+/// A problem for the gradient checks: an icosphere of 162 vertices seen by 3 views of 24×24 px, random
+/// images (not following any model).
+pub fn small_problem(seed: u64) -> Problem {
+    problem_with_random_images(seed, 2, 3, 24)
+}
+
+/// An icosphere of `levels` subdivisions seen by `views` views of `size`² px with random images.
+pub fn problem_with_random_images(seed: u64, levels: u32, views: usize, size: u64) -> Problem {
+    let mut rng = Rng::new(seed);
+    let (positions, faces) = icosphere(levels);
+    let normals = positions.clone();
+    let f = size as f64 * 1.3;
+    let samples = ring_centres(views, 3.5)
+        .into_iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let cam = pinhole(i as u32 + 1, size, f);
+            let pose = look_at(c, [0.0; 3]);
+            let raster = raster_from_mesh(
+                &cam,
+                &pose.rotation_matrix(),
+                &pose.translation,
+                &positions,
+                &faces,
+                &RasterOptions::default(),
+            )
+            .unwrap();
+            let image: Vec<f32> = (0..3 * size * size)
+                .map(|_| rng.range(0.0, 0.9) as f32)
+                .collect();
+            let img = ImageRef {
+                width: size as u32,
+                height: size as u32,
+                data: &image,
+            };
+            view_samples_from_raster(&raster, &faces, positions.len(), img, None, 0.98, c).unwrap()
+        })
+        .collect();
+    Problem::new(positions, normals, samples, 1024)
+}
+
+/// A scene whose images follow the solver's model exactly (diffuse `a ⊙ C s(n)` plus mirror specular
+/// `k C L(ω)`), with the ground truth kept.
+pub struct ModelScene {
+    /// Mesh vertices (a unit icosphere).
+    pub vertices: Vec<[f32; 3]>,
+    /// Mesh faces.
+    pub faces: Vec<[u32; 3]>,
+    /// Unit normals (the positions).
+    pub normals: Vec<[f32; 3]>,
+    /// One camera per view.
+    pub cameras: Vec<Camera>,
+    /// `cam_from_world` per view.
+    pub poses: Vec<Rigid3>,
+    /// View names.
+    pub names: Vec<String>,
+    /// The observed linear RGB images.
+    pub images: Vec<Vec<f32>>,
+    /// The true diffuse images (0 outside the mesh).
+    pub diffuse: Vec<Vec<f32>>,
+    /// Whether each pixel sees the mesh.
+    pub coverage: Vec<Vec<bool>>,
+    /// True light chromaticity.
+    pub chroma: [f64; 3],
+    /// True SH light.
+    pub light: [f64; SH_COUNT],
+    /// True albedo.
+    pub albedo: Vec<[f64; 3]>,
+    /// True mirror coefficient.
+    pub k: Vec<f64>,
+    /// Image side.
+    pub size: u32,
+}
+
+/// An icosphere of `levels` subdivisions seen by `views` pinhole views of `size`² px, rendered with a smooth
+/// random albedo, a warm light chromaticity, an SH light with a strong lobe and smooth mirror coefficients.
+pub fn model_scene(levels: u32, views: usize, size: u64) -> ModelScene {
+    let (vertices, faces) = icosphere(levels);
+    let normals = vertices.clone();
+    let chroma = unit([1.0, 0.78, 0.52]);
+    let lobe = unit([0.35, -0.3, 0.88]);
+    let light = sh_project(|w| {
+        let t = dot(w, lobe);
+        0.25 * (1.0 + 0.8 * t + 0.5 * (t * t - 1.0 / 3.0))
+    });
+    let albedo: Vec<[f64; 3]> = vertices
+        .iter()
+        .map(|p| {
+            let p = p.map(f64::from);
+            [0.0, 1.3, 2.1].map(|phase: f64| {
+                0.55 + 0.25 * (3.0 * p[0] + 2.0 * p[1] + phase).sin() * (2.0 * p[2] - phase).cos()
+            })
+        })
+        .collect();
+    let k: Vec<f64> = vertices
+        .iter()
+        .map(|p| 0.6 + 0.3 * (2.5 * f64::from(p[0]) - 1.5 * f64::from(p[2])).sin())
+        .collect();
+    let f = size as f64 * 1.3;
+    let mut scene = ModelScene {
+        vertices,
+        faces,
+        normals,
+        cameras: Vec::new(),
+        poses: Vec::new(),
+        names: Vec::new(),
+        images: Vec::new(),
+        diffuse: Vec::new(),
+        coverage: Vec::new(),
+        chroma,
+        light,
+        albedo,
+        k,
+        size: size as u32,
+    };
+    for (i, c) in ring_centres(views, 3.5).into_iter().enumerate() {
+        let cam = pinhole(i as u32 + 1, size, f);
+        let pose = look_at(c, [0.0; 3]);
+        let raster = raster_from_mesh(
+            &cam,
+            &pose.rotation_matrix(),
+            &pose.translation,
+            &scene.vertices,
+            &scene.faces,
+            &RasterOptions::default(),
+        )
+        .unwrap();
+        let pixels = (size * size) as usize;
+        // A dark grey background that is not the mesh.
+        let mut image = vec![0.05f32; 3 * pixels];
+        let mut diffuse = vec![0.0f32; 3 * pixels];
+        let mut coverage = vec![false; pixels];
+        for p in 0..pixels {
+            let Some((tri, w)) = raster.weights_at(p) else {
+                continue;
+            };
+            coverage[p] = true;
+            let face = scene.faces[tri as usize];
+            let mut d = [0.0; 3];
+            let mut sigma = 0.0;
+            for t in 0..3 {
+                let v = face[t] as usize;
+                let n = scene.normals[v].map(f64::from);
+                let s = crate::sh::shading(&scene.light, n);
+                let omega =
+                    crate::model::vertex_mirror_direction(scene.vertices[v], scene.normals[v], c);
+                sigma += f64::from(w[t]) * scene.k[v] * crate::sh::radiance(&scene.light, omega);
+                for ch in 0..3 {
+                    d[ch] += f64::from(w[t]) * scene.albedo[v][ch] * chroma[ch] * s;
+                }
+            }
+            for ch in 0..3 {
+                diffuse[3 * p + ch] = d[ch] as f32;
+                image[3 * p + ch] = (d[ch] + sigma * chroma[ch]) as f32;
+            }
+        }
+        scene.cameras.push(cam);
+        scene.poses.push(pose);
+        scene.names.push(format!("view{i}.png"));
+        scene.images.push(image);
+        scene.diffuse.push(diffuse);
+        scene.coverage.push(coverage);
+    }
+    scene
+}
+
+impl ModelScene {
+    /// The solver's input for this scene (no mesh colours: the albedo starts from the observations).
+    pub fn input(&self) -> crate::pipeline::SceneInput<'_> {
+        crate::pipeline::SceneInput {
+            vertices: &self.vertices,
+            faces: &self.faces,
+            normals: Some(&self.normals),
+            colors: None,
+            views: (0..self.cameras.len())
+                .map(|j| crate::pipeline::ViewInput {
+                    name: &self.names[j],
+                    camera: &self.cameras[j],
+                    cam_from_world: self.poses[j],
+                    image: ImageRef {
+                        width: self.size,
+                        height: self.size,
+                        data: &self.images[j],
+                    },
+                    saturated: None,
+                })
+                .collect(),
+        }
+    }
+}
