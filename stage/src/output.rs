@@ -87,11 +87,6 @@ impl AtomicOutput {
         &self.partial_dir
     }
 
-    /// The final folder (`O`).
-    pub fn final_dir(&self) -> &Path {
-        &self.final_dir
-    }
-
     /// `O.partial/<rel>` with its parent folders created; `rel` must stay inside (see [`checked_relative`]), and no
     /// existing link on the way may lead outside.
     pub fn file(&self, rel: &str) -> Result<PathBuf> {
