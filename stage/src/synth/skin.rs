@@ -3,9 +3,14 @@
 //! specular parameters (oily, smooth T-zone; rougher cheeks). Deterministic for a seed.
 //!
 //! Scales, against a 600×800 view of the head (about 0.3 mm per pixel): blotches 25 mm, mottling 6 mm,
-//! freckles in 3 mm cells (0.5-1.2 mm radius, a few pixels: what SIFT picks up), pores in 0.8 mm cells
-//! (0.12-0.25 mm radius, about a pixel) and a 0.4 mm grain, all far finer than the rough mesh's
-//! 2.5-3 mm edges, as the design requires.
+//! pigment spots in 5 mm cells (1.2-2.2 mm radius), freckles in 2 mm cells (0.5-1.3 mm radius, a few
+//! pixels: what SIFT picks up), pores in 0.8 mm cells (0.12-0.25 mm radius, about a pixel) and a 0.4 mm
+//! grain, all far finer than the rough mesh's 2.5-3 mm edges, as the design requires.
+//!
+//! The contrast is set for feature matching: COLMAP 3.8's CPU SIFT finds about 2400 features per
+//! 600×800 view (1300 at 450×600; measured by `tests/test_synth.py`), where the milder first version of
+//! this texture gave under 200 — too few for the photogrammetry a real face's pores and blemishes allow
+//! at higher resolutions.
 
 use super::head::FaceLayout;
 use super::noise::{fbm, gradient_noise, spots, FBM3_RMS};
@@ -57,7 +62,7 @@ impl Skin {
             seed,
             layout: layout.clone(),
             tone,
-            freckle_density: rng.uniform(0.25, 0.45),
+            freckle_density: rng.uniform(0.55, 0.8),
         }
     }
 
@@ -77,12 +82,15 @@ impl Skin {
         ];
         // Mottling: brightness.
         let mottle = fbm(self.layer(2), p, 0.006, 3) / FBM3_RMS;
-        a = scale(a, (1.0 + 0.05 * mottle).max(0.5));
+        a = scale(a, (1.0 + 0.14 * mottle).max(0.5));
         // Freckles, denser where a low-frequency field says so (nose and cheeks in real faces; random here).
         let patch = 0.5 + 0.5 * gradient_noise(self.layer(3), scale(p, 1.0 / 0.04));
         let density = (self.freckle_density * (0.4 + 1.2 * patch)).clamp(0.0, 1.0);
-        let freckle = spots(self.layer(4), p, 0.003, density, 0.0005, 0.0012);
-        a = lerp(a, [a[0] * 0.62, a[1] * 0.50, a[2] * 0.45], 0.75 * freckle);
+        let freckle = spots(self.layer(4), p, 0.002, density, 0.0005, 0.0013);
+        a = lerp(a, [a[0] * 0.45, a[1] * 0.33, a[2] * 0.28], 0.9 * freckle);
+        // Larger, fainter pigment spots.
+        let spot = spots(self.layer(9), p, 0.005, 0.5, 0.0012, 0.0022);
+        a = lerp(a, [a[0] * 0.7, a[1] * 0.6, a[2] * 0.55], 0.6 * spot);
         // Pores: small darker pits, and a fine grain.
         let pore = spots(self.layer(5), p, 0.0008, 0.7, 0.00012, 0.00025);
         let grain = gradient_noise(self.layer(6), scale(p, 1.0 / 0.0004));
