@@ -42,6 +42,7 @@ pub fn specular_scalar(n: [f64; 3], v: [f64; 3], m: &SurfaceMaterial, lighting: 
 /// Shade a surface point with unit normal `normal`, seen along unit `view_dir` (from the point towards
 /// the camera centre). Lights are distant, so the point's position enters only through `material`
 /// (evaluate it with `Skin::material`); pass `Skin::bumped_normal` as `normal` for pore-scale speckle.
+#[allow(dead_code)] // used by the tests, kept as part of the generator's vocabulary
 pub fn shade(
     normal: [f64; 3],
     view_dir: [f64; 3],
@@ -51,6 +52,32 @@ pub fn shade(
     let c = lighting.chroma;
     let e = lighting.irradiance(normal).max(0.0) / std::f64::consts::PI;
     let s = specular_scalar(normal, view_dir, material, lighting);
+    Shading {
+        diffuse: [
+            material.albedo[0] * c[0] * e,
+            material.albedo[1] * c[1] * e,
+            material.albedo[2] * c[2] * e,
+        ],
+        specular: scale(c, s),
+    }
+}
+
+/// Shade a point of the skin at head-frame position `p` with unit smooth normal `normal`, seen along unit
+/// `view_dir`: the diffuse from the smooth normal, the specular from [`Skin::bumped_normal`] (pore-scale
+/// relief breaks highlights into speckle; the diffuse, which integrates over the whole hemisphere, hardly
+/// sees it). What the renderer evaluates at every pixel that sees the head.
+pub fn shade_skin(
+    p: [f64; 3],
+    normal: [f64; 3],
+    view_dir: [f64; 3],
+    skin: &Skin,
+    lighting: &Lighting,
+) -> Shading {
+    let material = skin.material(p);
+    let c = lighting.chroma;
+    let e = lighting.irradiance(normal).max(0.0) / std::f64::consts::PI;
+    let bumped = skin.bumped_normal(p, normal);
+    let s = specular_scalar(bumped, view_dir, &material, lighting);
     Shading {
         diffuse: [
             material.albedo[0] * c[0] * e,
