@@ -66,7 +66,7 @@ pub struct SynthArgs {
     #[arg(long)]
     pub rough_vertices: Option<usize>,
     /// Triangles of the true head mesh.
-    #[arg(long, default_value_t = 60000)]
+    #[arg(long, default_value_t = crate::synth::head::DEFAULT_TRIANGLES)]
     pub triangles: usize,
     /// The camera model of the capture.
     #[arg(long, value_enum, default_value_t = SynthCameraModel::SimpleRadial)]

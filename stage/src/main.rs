@@ -32,7 +32,7 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Inspect(args) => inspect::run(&args, cli.quiet),
         Command::Convert(args) => convert::run(&args),
         Command::Eval(args) => eval::run(&args),
-        Command::Synth(_) => anyhow::bail!("hlr synth is not wired yet"),
+        Command::Synth(args) => synth::run(&args, cli.quiet),
     }
 }
 

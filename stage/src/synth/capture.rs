@@ -205,6 +205,7 @@ pub fn rig_from_params(p: &RigParams, target: [f64; 3]) -> Rig {
 }
 
 /// Pinhole projection of a world point through a view (distortion ignored; for framing checks).
+#[allow(dead_code)] // used by the tests, kept as part of the generator's vocabulary
 pub fn project_pinhole(view: &CaptureView, f: f64, c: [f64; 2], x: [f64; 3]) -> Option<[f64; 2]> {
     let r = &view.rotation;
     let p = [

@@ -157,6 +157,7 @@ impl Lighting {
     }
 
     /// Environment radiance L(ω) = Σ L_lm Y_lm(ω) (scalar; times `chroma` for RGB).
+    #[allow(dead_code)] // used by the tests, kept as part of the generator's vocabulary
     pub fn sh_radiance(&self, dir: [f64; 3]) -> f64 {
         sh9(dir).iter().zip(&self.sh).map(|(y, l)| y * l).sum()
     }

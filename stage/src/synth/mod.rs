@@ -3,16 +3,16 @@
 //! coarser than the pixels and dented under the highlights, skin texture finer than the mesh, and a
 //! specular lobe that is not the solver's model.
 //!
-//! Pure generation, no file I/O: `head` (true mesh, rough reconstruction-like mesh), `skin` (albedo and
-//! specular maps), `lighting` (SH environment, chromaticity, lights), `specular` (GGX lobe), `capture`
-//! (camera arc, COLMAP poses and intrinsics), `render` (shading, sensor noise, highlight sites), on a
-//! seeded `rng` and solid `noise`. All in the head frame described in `head`.
-
-// Nothing calls the generator yet: the `synth` subcommand wires it to the rasterizer and the writers.
-#![allow(dead_code)]
+//! Pure generation: `head` (true mesh, rough reconstruction-like mesh), `skin` (albedo and specular
+//! maps), `lighting` (SH environment, chromaticity, lights), `specular` (GGX lobe), `capture` (camera arc,
+//! COLMAP poses and intrinsics), `render` (shading, sensor noise, highlight sites), on a seeded `rng` and
+//! solid `noise`. All in the head frame described in `head`. Then `image` renders a view through the
+//! solver's rasterizer, and `workspace` writes the COLMAP workspace and its ground truth (`run`, the
+//! subcommand).
 
 pub mod capture;
 pub mod head;
+pub mod image;
 pub mod lighting;
 pub mod noise;
 pub mod render;
@@ -20,3 +20,6 @@ pub mod rng;
 pub mod skin;
 pub mod specular;
 pub mod vec3;
+pub mod workspace;
+
+pub use workspace::run;

@@ -16,6 +16,7 @@ pub fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
 }
 
 /// Component-wise product.
+#[allow(dead_code)] // used by the tests, kept as part of the generator's vocabulary
 pub fn mul(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] * b[0], a[1] * b[1], a[2] * b[2]]
 }
