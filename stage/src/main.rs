@@ -34,7 +34,7 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Convert(args) => convert::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Run(args) => run::run(&args, cli.quiet),
-        Command::Synth(_) => anyhow::bail!("hlr synth is not wired yet"),
+        Command::Synth(args) => synth::run(&args, cli.quiet),
     }
 }
 
