@@ -31,8 +31,8 @@ if [ ! -x .venv/bin/python ]; then
   log "creating .venv with $($PY --version)"
   "$PY" -m venv .venv
 fi
-want='pycolmap>=4,<5 pytest numpy scikit-image'
-if ! .venv/bin/python -c 'import pycolmap, pytest, numpy, skimage; assert int(pycolmap.__version__.split(".")[0]) == 4' 2>/dev/null; then
+want='pycolmap>=4,<5 pytest numpy scipy scikit-image'
+if ! .venv/bin/python -c 'import pycolmap, pytest, numpy, scipy, skimage; assert int(pycolmap.__version__.split(".")[0]) == 4' 2>/dev/null; then
   log "installing into .venv: $want"
   .venv/bin/pip install -q --disable-pip-version-check $want
 fi

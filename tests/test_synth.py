@@ -14,6 +14,7 @@ import pycolmap
 import pytest
 from scipy.spatial import cKDTree
 
+from colmap_steps import triangulate_with_known_poses
 from conftest import colmap, hlr_json, run_hlr
 
 HAVE_COLMAP = shutil.which("colmap") is not None
@@ -242,44 +243,9 @@ def test_colmap38_features_and_triangulation_with_true_poses(hlr, tmp_path):
     ws = tmp_path / "ws"
     run_hlr(hlr, "synth", "--out", ws, "--views", CLI_VIEWS, "--width", CLI_W, "--height", CLI_H, "--seed", 2,
             "--quiet")
-    truth = pycolmap.Reconstruction(str(ws / "sparse/0"))
-    cam = truth.cameras[1]
-
-    db = tmp_path / "features.db"
-    colmap("feature_extractor", "--database_path", db, "--image_path", ws / "images",
-           "--ImageReader.single_camera", 1, "--ImageReader.camera_model", cam.model.name,
-           "--SiftExtraction.use_gpu", 0, "--SiftExtraction.num_threads", 2)
-    colmap("exhaustive_matcher", "--database_path", db, "--SiftMatching.use_gpu", 0,
-           "--SiftMatching.num_threads", 2)
-
-    # The true-pose model for COLMAP 3.8's point_triangulator: the true camera and poses, no points, no points2D
-    # (3.8 fills them from the database's keypoints, and checks that each image id names the same image there),
-    # image ids those the new database gave the names.
-    con = sqlite3.connect(db)
-    ids = dict(con.execute("select name, image_id from images"))
-    keypoints = {name: con.execute("select rows from keypoints where image_id = ?", (i,)).fetchone()[0]
-                 for name, i in ids.items()}
-    verified = con.execute("select count(*), sum(rows) from two_view_geometries where rows > 0").fetchone()
-    con.close()
-    assert sorted(ids) == sorted(im.name for im in truth.images.values())
-    model = tmp_path / "true_poses"
-    model.mkdir()
-    (model / "cameras.txt").write_text(
-        f"1 {cam.model.name} {cam.width} {cam.height} " + " ".join(repr(float(x)) for x in cam.params) + "\n")
-    lines = []
-    for im in truth.images.values():
-        pose = im.cam_from_world()
-        q = [float(x) for x in pose.rotation.quat]
-        t = [float(x) for x in pose.translation]
-        lines.append(f"{ids[im.name]} {q[3]!r} {q[0]!r} {q[1]!r} {q[2]!r} {t[0]!r} {t[1]!r} {t[2]!r} 1 {im.name}\n\n")
-    (model / "images.txt").write_text("".join(lines))
-    (model / "points3D.txt").write_text("")
-    out = tmp_path / "triangulated"
-    out.mkdir()
-    colmap("point_triangulator", "--database_path", db, "--image_path", ws / "images", "--input_path", model,
-           "--output_path", out)
-
-    tri = pycolmap.Reconstruction(str(out))
+    t = triangulate_with_known_poses(ws / "images", ws / "sparse/0", tmp_path / "colmap")
+    tri, keypoints = t.reconstruction, t.keypoints
+    verified = (t.verified_pairs, t.inlier_matches)
     pts = np.array([p.xyz for p in tri.points3D.values()])
     vertices, faces = read_ply(ws / "ground_truth/mesh.ply")
     size = float((vertices.max(0) - vertices.min(0)).max())
