@@ -1,0 +1,134 @@
+#!/usr/bin/env python3
+"""The analogues of the paper's Tables 1-4 on hlr synth workspaces, as markdown.
+
+Every number comes from `hlr synth`, `hlr run` and `hlr eval --json` run here; nothing is typed in.
+  Table 1: RMSEx100 and SSIM (mean, median) of the do-nothing input, Ours M. (stage 1), Ours D. (stage 2).
+  Table 2: SD and RSD across views of the same.
+  Table 3: ablations: full loss, mirror init only (stage 1 output), without mirror init, without OSP, without NN.
+  Table 4: 2 to 12 views.
+Usage: scripts/evaluate.sh [--out DIR] [--seeds 1,2,3] [--lights warm,cool] [--ppv 4] [--views-table]
+       [--variant paper|robust] [--width W --height H]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+HLR = Path(os.environ.get("HLR_BIN", REPO / "target/release/hlr"))
+
+
+def hlr(*args) -> str:
+    p = subprocess.run([str(HLR), *map(str, args)], capture_output=True, text=True)
+    if p.returncode != 0:
+        sys.exit(f"hlr {' '.join(map(str, args))} failed:\n{p.stderr}")
+    return p.stdout
+
+
+def synth(out: Path, seed: int, light: str, ppv: float, views: int, w: int, h: int) -> Path:
+    ws = out / f"ws-s{seed}-{light}-ppv{ppv:g}-v{views}"
+    if not (ws / "ground_truth/meta.json").exists():
+        hlr("synth", "--out", ws, "--seed", seed, "--light-color", light, "--pixels-per-vertex", ppv,
+            "--views", views, "--width", w, "--height", h, "--quiet", "--overwrite")
+    return ws
+
+
+def score(pred: Path, ws: Path) -> dict:
+    return json.loads(hlr("eval", "--pred", pred, "--gt", ws / "ground_truth", "--json"))
+
+
+def run(ws: Path, name: str, *flags) -> tuple[dict, dict]:
+    out = ws.parent / f"{ws.name}-{name}"
+    t = time.time()
+    rep = json.loads(hlr("run", "--workspace", ws, "--out", out, "--overwrite", "--quiet", "--json", *flags))
+    rep["wall_s"] = time.time() - t
+    return score(out, ws), rep
+
+
+def chroma_error_deg(rep: dict, ws: Path) -> float:
+    import math
+    true = json.loads((ws / "ground_truth/meta.json").read_text())["lighting"]["chromaticity"]
+    est = rep["chromaticity"]
+    dot = sum(a * b for a, b in zip(true, est)) / (math.dist(true, [0, 0, 0]) * math.dist(est, [0, 0, 0]))
+    return math.degrees(math.acos(max(-1.0, min(1.0, dot))))
+
+
+def mean(xs):
+    return sum(xs) / len(xs)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", type=Path, default=REPO / "eval-out")
+    ap.add_argument("--seeds", default="1,2,3")
+    ap.add_argument("--lights", default="warm,cool")
+    ap.add_argument("--ppv", type=float, default=4.0, help="covered pixels per mesh vertex per view")
+    ap.add_argument("--width", type=int, default=600)
+    ap.add_argument("--height", type=int, default=800)
+    ap.add_argument("--variant", default=None, help="passed to hlr run as --variant (paper rows)")
+    ap.add_argument("--ablations", action="store_true", help="Table 3")
+    ap.add_argument("--views-table", action="store_true", help="Table 4")
+    a = ap.parse_args()
+    a.out.mkdir(parents=True, exist_ok=True)
+    vflag = ["--variant", a.variant] if a.variant else []
+    rows = {"do-nothing (input)": [], "Ours M. (stage 1)": [], "Ours D. (stage 2)": []}
+    abl = {"full loss": [], "mirror init only": [], "w/o mirror init": [], "w/o OSP": [], "w/o NN": []}
+    chroma, times = [], []
+    cases = [(int(s), l) for s in a.seeds.split(",") for l in a.lights.split(",")]
+    for seed, light in cases:
+        ws = synth(a.out, seed, light, a.ppv, 12, a.width, a.height)
+        rows["do-nothing (input)"].append(score(ws / "images", ws))
+        m, _ = run(ws, "mirror", "--model", "mirror", *vflag)
+        d, rep = run(ws, "full", *vflag)
+        rows["Ours M. (stage 1)"].append(m)
+        rows["Ours D. (stage 2)"].append(d)
+        chroma.append(chroma_error_deg(rep, ws))
+        times.append(rep["wall_s"])
+        if a.ablations:
+            abl["full loss"].append(d)
+            abl["mirror init only"].append(m)
+            abl["w/o mirror init"].append(run(ws, "nomi", "--no-mirror-init", *vflag)[0])
+            abl["w/o OSP"].append(run(ws, "noosp", "--no-osp", *vflag)[0])
+            abl["w/o NN"].append(run(ws, "nonn", "--no-nn", *vflag)[0])
+        print(f"done seed {seed} {light}", file=sys.stderr)
+
+    def table(title, data):
+        print(f"\n{title}\n")
+        print("| method | RMSEx100 mean | RMSEx100 median | SSIM mean | SSIM median | SD RMSEx100 | RSD RMSE % | SD SSIM | RSD SSIM % |")
+        print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+        for name, reps in data.items():
+            if not reps:
+                continue
+            f = lambda k, s: mean([r[k][s] for r in reps])  # noqa: E731
+            print(f"| {name} | {f('rmse_x100','mean'):.3f} | {f('rmse_x100','median'):.3f} | {f('ssim','mean'):.4f} | "
+                  f"{f('ssim','median'):.4f} | {f('rmse_x100','sd'):.3f} | {f('rmse_x100','rsd'):.2f} | "
+                  f"{f('ssim','sd'):.4f} | {f('ssim','rsd'):.3f} |")
+
+    where = (f"{len(cases)} workspaces (seeds {a.seeds}; light {a.lights}), 12 views {a.width}x{a.height}, "
+             f"rough mesh at {a.ppv:g} covered pixels per vertex; per-workspace scores averaged")
+    table(f"Tables 1-2 ({where}; variant {a.variant or 'default'})", rows)
+    print(f"\nEstimated chromaticity error: mean {mean(chroma):.2f} deg, max {max(chroma):.2f} deg; "
+          f"full run wall time mean {mean(times):.1f} s")
+    if a.ablations:
+        table(f"Table 3, ablations ({where})", abl)
+    if a.views_table:
+        print(f"\nTable 4, number of views (seed {cases[0][0]}, {cases[0][1]} light, {a.ppv:g} px/vertex)\n")
+        print("| views | input RMSEx100 | Ours D. RMSEx100 | input SSIM | Ours D. SSIM |")
+        print("| ---: | ---: | ---: | ---: | ---: |")
+        for n in (2, 4, 6, 8, 12):
+            ws = synth(a.out, cases[0][0], cases[0][1], a.ppv, n, a.width, a.height)
+            i = score(ws / "images", ws)
+            d, _ = run(ws, "full", *vflag)
+            print(f"| {n} | {i['rmse_x100']['mean']:.3f} | {d['rmse_x100']['mean']:.3f} | {i['ssim']['mean']:.4f} | "
+                  f"{d['ssim']['mean']:.4f} |")
+
+
+if __name__ == "__main__":
+    main()
