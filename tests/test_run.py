@@ -138,3 +138,26 @@ def test_existing_output_needs_overwrite(hlr, small_ws, tmp_path):
     p = run_hlr(hlr, "run", "--workspace", small_ws, "--out", out, "--quiet", check=False)
     assert p.returncode != 0 and "--overwrite" in p.stderr
     assert (out / "keep.txt").read_text() == "mine"
+
+
+@pytest.mark.skipif(not HAVE_COLMAP, reason="COLMAP CLI not installed")
+def test_dense_workspace_from_image_undistorter(hlr, small_ws, tmp_path):
+    """`image_undistorter`'s output (PINHOLE cameras, undistorted images) goes through hlr and comes out laid
+    out the same way, ready for patch_match_stereo."""
+    from conftest import colmap
+    ws = copy_ws(small_ws, tmp_path / "ws")
+    colmap("image_undistorter", "--image_path", ws / "images", "--input_path", ws / "sparse/0",
+           "--output_path", ws / "dense")
+    # hlr synth put the mesh where COLMAP's poisson_mesher would: dense/meshed-poisson.ply.
+    assert (ws / "dense/meshed-poisson.ply").is_file()
+    before = tree_hash(ws)
+    out = tmp_path / "o"
+    p = run_hlr(hlr, "run", "--workspace", ws / "dense", "--out", out, "--max-iters", 100)
+    assert "dense layout" in p.stderr
+    assert tree_hash(ws) == before
+    assert sorted(x.name for x in (out / "dense/images").iterdir()) == sorted(x.name for x in (ws / "dense/images").iterdir())
+    rec = pycolmap.Reconstruction(str(out / "dense/sparse"))
+    assert all(c.model.name == "PINHOLE" for c in rec.cameras.values())
+    for f in ("patch-match.cfg", "fusion.cfg"):
+        assert (out / "dense/stereo" / f).read_bytes() == (ws / "dense/stereo" / f).read_bytes()
+    assert (out / "dense/stereo/depth_maps").is_dir()
