@@ -229,7 +229,8 @@ pub fn table_from_report(r: &EvalReport, dirs: &EvalDirs) -> String {
             v.name, v.rmse_x100, v.ssim, leak
         );
     }
-    let rows: [(&str, fn(&Summary) -> f64); 3] = [
+    type Column = fn(&Summary) -> f64;
+    let rows: [(&str, Column); 3] = [
         ("mean", |x| x.mean),
         ("median", |x| x.median),
         ("SD", |x| x.sd),
