@@ -32,6 +32,20 @@ pub enum Command {
     Synth(SynthArgs),
     /// Score predicted highlight-free images against ground truth (RMSE x100, SSIM; SD and RSD across views).
     Eval(EvalArgs),
+    /// Rebuild O/hlr/report.html (pictures, scores, light, objective) from a finished `hlr run` output.
+    Report(ReportArgs),
+}
+
+/// `hlr report`.
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// The output folder of a finished `hlr run`.
+    #[arg(value_name = "OUT")]
+    pub out: PathBuf,
+    /// Ground truth (`ground_truth/` with `diffuse/`, `mask/`, `specular/`); default: the input workspace's
+    /// `ground_truth/` where it exists.
+    #[arg(long, value_name = "DIR")]
+    pub gt: Option<PathBuf>,
 }
 
 /// `hlr synth`.

@@ -8,6 +8,7 @@ mod convert;
 mod eval;
 mod inspect;
 mod output;
+mod report;
 mod run;
 mod synth;
 
@@ -35,6 +36,7 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Eval(args) => eval::run(&args),
         Command::Run(args) => run::run(&args, cli.quiet),
         Command::Synth(args) => synth::run(&args, cli.quiet),
+        Command::Report(args) => report::run(&args, cli.quiet),
     }
 }
 

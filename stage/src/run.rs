@@ -190,6 +190,10 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
         serde_json::to_string_pretty(&lighting_json(&sep))?,
     )
     .context("writing lighting.json")?;
+    // The page to look at the run; a failure costs only the page (`hlr report O` rebuilds it), not the run.
+    if let Err(e) = crate::report::write_report(out.root(), None) {
+        tracing::warn!("writing the report page failed (rebuild it with `hlr report`): {e:#}");
+    }
     let final_dir = out.commit()?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
