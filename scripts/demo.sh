@@ -30,3 +30,4 @@ echo "[demo] scores of hlr's highlight-free images:"
 "$hlr" eval --pred "$out/clean" --gt "$out/workspace/ground_truth"
 echo
 echo "[demo] the cleaned COLMAP workspace is $out/clean (images/, sparse/0, database.db); details in $out/clean/hlr/"
+echo "[demo] report: $out/clean/hlr/report.html"

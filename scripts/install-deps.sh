@@ -11,7 +11,7 @@ log() { printf '[install-deps] %s\n' "$*"; }
 
 apt_packages=()
 command -v colmap >/dev/null 2>&1 || apt_packages+=(colmap)
-# Extra Debian packages a caller asks for (e.g. HLR_APT_EXTRA="chromium").
+# Extra Debian packages a caller asks for (scripts/test.sh asks for chromium, for tests/test_report.py).
 for p in ${HLR_APT_EXTRA:-}; do
   dpkg -s "$p" >/dev/null 2>&1 || apt_packages+=("$p")
 done

@@ -3,8 +3,11 @@
 #   cargo test --workspace        (unit, property and integration tests of the Rust crates)
 #   pytest tests/                 (pycolmap- and COLMAP-CLI-driven integration tests)
 # Long soak and full-resolution runs are `#[ignore]`d; run them with `cargo test -- --ignored` or scripts/bench.sh.
+# Debian's chromium is installed too: tests/test_report.py opens the run's report.html in headless chromium (it is
+# skipped, saying so, where chromium is missing).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+export HLR_APT_EXTRA="chromium ${HLR_APT_EXTRA:-}"
 ./scripts/install-deps.sh
 echo "[test] cargo build (release binary for the integration tests)"
 cargo build --release --locked -p hlr-stage
