@@ -7,6 +7,8 @@
 
 /// The optimiser of section 4.4: Adam with the chromaticity projection and the stopping rule.
 pub mod adam;
+/// Single-image baselines: Yang 2010, Shen 2013, Souza 2018, with an inverse-intensity illuminant estimate.
+pub mod baseline;
 /// Paper eq. (14)-(22): the energies E0, E_NN, E_OSP and their analytic gradients.
 pub mod energy;
 /// Why a separation cannot run.

@@ -1,0 +1,369 @@
+//! Single-image highlight removal, the baselines the multi-view method is compared against: Yang, Wang and
+//! Ahuja 2010 ([`yang2010()`]), Shen and Zheng 2013 ([`shen2013()`]) and Souza et al. 2018 ([`souza2018()`]).
+//!
+//! Every method here takes one linear RGB image (`f32`, interleaved `[r, g, b, ...]`, row-major, top row
+//! first, the layout of [`ImageRef`]) and returns its diffuse (highlight-free) and specular parts, both in the
+//! same layout, with `diffuse + specular == input` for every valid pixel. All three assume a white
+//! illuminant (the specular part is grey); [`Baseline::separate`] lifts that assumption the usual way: it
+//! divides the image by the illuminant chromaticity (given, or estimated with
+//! [`estimate_illuminant_iic`]), runs the method, and multiplies both parts back.
+//!
+//! Input values that are negative or not finite are read as 0 (a pixel with such a value contributes to no
+//! statistic), so the methods never panic on odd data; the returned parts hold the cleaned values.
+
+mod bilateral;
+mod chroma;
+mod shen2013;
+mod souza2018;
+mod yang2010;
+
+pub use chroma::{estimate_illuminant_iic, WHITE};
+pub use shen2013::shen2013;
+pub use souza2018::souza2018;
+pub use yang2010::yang2010;
+
+use crate::samples::ImageRef;
+
+/// Why a baseline cannot run on an image.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BaselineError {
+    /// The pixel buffer does not hold `width * height * 3` values.
+    #[error(
+        "the image buffer holds {got} values but a {width}x{height} RGB image needs {expected}"
+    )]
+    SizeMismatch {
+        /// Image width.
+        width: u32,
+        /// Image height.
+        height: u32,
+        /// Values the size implies.
+        expected: usize,
+        /// Values the buffer holds.
+        got: usize,
+    },
+    /// The image has no pixels.
+    #[error("the image is empty ({width}x{height})")]
+    Empty {
+        /// Image width.
+        width: u32,
+        /// Image height.
+        height: u32,
+    },
+    /// The given illuminant is not three finite positive values.
+    #[error("the illuminant {0:?} is not three finite positive values")]
+    BadIlluminant([f64; 3]),
+}
+
+/// The two parts of a separated image, each interleaved linear RGB of the input's size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Separated {
+    /// The highlight-free image.
+    pub diffuse: Vec<f32>,
+    /// The highlight alone (grey for the white-illuminant methods).
+    pub specular: Vec<f32>,
+}
+
+/// What [`Baseline::separate`] returns: diffuse, specular, and the illuminant chromaticity it divided by
+/// (summing to 1).
+pub type BaselineOutput = (Vec<f32>, Vec<f32>, [f64; 3]);
+
+/// The single-image methods, as the command line names them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Baseline {
+    /// Yang, Wang, Ahuja 2010: maximum chromaticity raised by joint bilateral filtering.
+    Yang2010,
+    /// Shen and Zheng 2013: per-cluster intensity ratio.
+    Shen2013,
+    /// Souza et al. 2018: Shen's intensity ratio with three seeded clusters.
+    Souza2018,
+}
+
+impl Baseline {
+    /// Every method, in publication order.
+    pub const ALL: [Baseline; 3] = [Baseline::Yang2010, Baseline::Shen2013, Baseline::Souza2018];
+
+    /// The method's command-line name (`yang2010`, `shen2013`, `souza2018`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Baseline::Yang2010 => "yang2010",
+            Baseline::Shen2013 => "shen2013",
+            Baseline::Souza2018 => "souza2018",
+        }
+    }
+
+    /// The method a command-line name means (case-insensitive), if any.
+    pub fn from_name(name: &str) -> Option<Baseline> {
+        Baseline::ALL
+            .into_iter()
+            .find(|b| b.name().eq_ignore_ascii_case(name))
+    }
+
+    /// Runs the method on a white-illuminant image (no illuminant handling).
+    pub fn separate_white(self, image: ImageRef<'_>) -> Result<Separated, BaselineError> {
+        match self {
+            Baseline::Yang2010 => yang2010(image),
+            Baseline::Shen2013 => shen2013(image),
+            Baseline::Souza2018 => souza2018(image),
+        }
+    }
+
+    /// Separates `image` (interleaved linear RGB, `width * height * 3` values) under the illuminant
+    /// `illuminant` (any positive scale; `None`: estimated with [`estimate_illuminant_iic`]): divides each
+    /// channel by `3·Γ_c` (Γ the chromaticity, so a white illuminant changes nothing), runs the method, and
+    /// multiplies both parts back. Returns `(diffuse, specular, Γ)`.
+    pub fn separate(
+        self,
+        image: &[f32],
+        width: u32,
+        height: u32,
+        illuminant: Option<[f64; 3]>,
+    ) -> Result<BaselineOutput, BaselineError> {
+        let image = ImageRef {
+            width,
+            height,
+            data: image,
+        };
+        check_image(image)?;
+        let gamma = match illuminant {
+            Some(given) => chroma::chromaticity_of_illuminant(given)?,
+            None => estimate_illuminant_iic(image)?,
+        };
+        let scale = gamma.map(|g| (3.0 * g) as f32);
+        let balanced: Vec<f32> = image
+            .data
+            .chunks_exact(3)
+            .flat_map(|p| [p[0] / scale[0], p[1] / scale[1], p[2] / scale[2]])
+            .collect();
+        let mut out = self.separate_white(ImageRef {
+            width,
+            height,
+            data: &balanced,
+        })?;
+        for part in [&mut out.diffuse, &mut out.specular] {
+            for p in part.chunks_exact_mut(3) {
+                for c in 0..3 {
+                    p[c] *= scale[c];
+                }
+            }
+        }
+        Ok((out.diffuse, out.specular, gamma))
+    }
+}
+
+/// Refuses an empty image or a buffer whose length is not `width * height * 3`.
+pub(crate) fn check_image(image: ImageRef<'_>) -> Result<(), BaselineError> {
+    if image.width == 0 || image.height == 0 {
+        return Err(BaselineError::Empty {
+            width: image.width,
+            height: image.height,
+        });
+    }
+    let expected = (image.width as usize)
+        .checked_mul(image.height as usize)
+        .and_then(|n| n.checked_mul(3));
+    if expected != Some(image.data.len()) {
+        return Err(BaselineError::SizeMismatch {
+            width: image.width,
+            height: image.height,
+            expected: expected.unwrap_or(usize::MAX),
+            got: image.data.len(),
+        });
+    }
+    Ok(())
+}
+
+/// A channel value as the methods read it: negative or non-finite values become 0.
+#[inline]
+pub(crate) fn clean(v: f32) -> f32 {
+    if v.is_finite() && v > 0.0 {
+        v
+    } else {
+        0.0
+    }
+}
+
+/// The image's pixels with [`clean`] applied.
+pub(crate) fn clean_pixels(image: ImageRef<'_>) -> Vec<[f32; 3]> {
+    image
+        .data
+        .chunks_exact(3)
+        .map(|p| [clean(p[0]), clean(p[1]), clean(p[2])])
+        .collect()
+}
+
+/// Builds the two parts from the cleaned pixels and a grey specular value per pixel, clamped to
+/// `[0, min channel]` so the diffuse part stays non-negative and the parts add up to the input.
+pub(crate) fn separated_from_grey_specular(pixels: &[[f32; 3]], specular: &[f32]) -> Separated {
+    use rayon::prelude::*;
+    let mut diffuse = vec![0.0f32; pixels.len() * 3];
+    let mut spec = vec![0.0f32; pixels.len() * 3];
+    diffuse
+        .par_chunks_mut(3 * 4096)
+        .zip(spec.par_chunks_mut(3 * 4096))
+        .enumerate()
+        .for_each(|(chunk, (d, s))| {
+            let start = chunk * 4096;
+            for (i, (dp, sp)) in d.chunks_exact_mut(3).zip(s.chunks_exact_mut(3)).enumerate() {
+                let p = pixels[start + i];
+                let min = p[0].min(p[1]).min(p[2]);
+                let v = specular[start + i];
+                let v = if v.is_finite() {
+                    v.clamp(0.0, min)
+                } else {
+                    0.0
+                };
+                for c in 0..3 {
+                    dp[c] = p[c] - v;
+                    sp[c] = v;
+                }
+            }
+        });
+    Separated {
+        diffuse,
+        specular: spec,
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
+pub(crate) mod tests {
+    use super::*;
+
+    /// A `width × height` image of a uniformly coloured patch `colour` under a shading ramp (1 at the left,
+    /// 0.4 at the right) with a white specular blob of peak `peak` and radius `radius` centred at
+    /// `(cx, cy)`, multiplied channel-wise by `light`. Returns the image and its true diffuse part.
+    pub(crate) fn patch_with_blob(
+        width: usize,
+        height: usize,
+        colour: [f32; 3],
+        blob: (f32, f32, f32, f32),
+        light: [f32; 3],
+    ) -> (Vec<f32>, Vec<f32>) {
+        let (cx, cy, radius, peak) = blob;
+        let mut image = Vec::with_capacity(width * height * 3);
+        let mut diffuse = Vec::with_capacity(width * height * 3);
+        for y in 0..height {
+            for x in 0..width {
+                let shade = 1.0 - 0.6 * x as f32 / (width - 1) as f32;
+                let r2 = ((x as f32 - cx).powi(2) + (y as f32 - cy).powi(2)) / (radius * radius);
+                let s = if r2 < 1.0 {
+                    peak * (1.0 - r2).powi(2)
+                } else {
+                    0.0
+                };
+                for c in 0..3 {
+                    let d = colour[c] * shade * light[c];
+                    diffuse.push(d);
+                    image.push(d + s * light[c]);
+                }
+            }
+        }
+        (image, diffuse)
+    }
+
+    /// Largest absolute difference between two buffers.
+    pub(crate) fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn baseline_refuses_bad_sizes() {
+        let data = vec![0.5f32; 10];
+        for b in Baseline::ALL {
+            assert!(matches!(
+                b.separate(&data, 2, 2, None),
+                Err(BaselineError::SizeMismatch { expected: 12, .. })
+            ));
+            assert!(matches!(
+                b.separate(&[], 0, 5, Some([1.0; 3])),
+                Err(BaselineError::Empty { .. })
+            ));
+            assert!(matches!(
+                b.separate(&[0.5; 12], 2, 2, Some([1.0, -1.0, 1.0])),
+                Err(BaselineError::BadIlluminant(_))
+            ));
+            // Huge claimed sizes fail on the length check, not an allocation.
+            assert!(b.separate(&data, u32::MAX, u32::MAX, None).is_err());
+        }
+    }
+
+    #[test]
+    fn baseline_names_round_trip() {
+        for b in Baseline::ALL {
+            assert_eq!(Baseline::from_name(b.name()), Some(b));
+        }
+        assert_eq!(Baseline::from_name("YANG2010"), Some(Baseline::Yang2010));
+        assert_eq!(Baseline::from_name("tan2005"), None);
+    }
+
+    #[test]
+    fn baseline_odd_values_do_not_panic() {
+        let mut data = vec![0.3f32; 8 * 8 * 3];
+        data[0] = f32::NAN;
+        data[5] = f32::INFINITY;
+        data[7] = -2.0;
+        for b in Baseline::ALL {
+            let (d, s, g) = b.separate(&data, 8, 8, None).unwrap();
+            assert!(d.iter().chain(&s).all(|v| v.is_finite() && *v >= 0.0));
+            assert!(g.iter().all(|v| v.is_finite() && *v > 0.0));
+        }
+    }
+
+    /// The blob (radius 8 px, peak 0.5) is small against Yang 2010's spatial σ (a quarter of the smaller
+    /// side, 24 px here), as that method needs: its error grows with the highlight's share of the filter
+    /// window (measured: 1.3/255 at radius 8, 2.1/255 at 10, 4.1/255 at 14 for this patch), while the
+    /// intensity-ratio methods are exact here at any size.
+    #[test]
+    fn baseline_patch_under_white_blob_gives_patch_colour() {
+        let (w, h) = (128, 96);
+        let colour = [0.6, 0.3, 0.1];
+        let (image, truth) = patch_with_blob(w, h, colour, (40.0, 48.0, 8.0, 0.5), [1.0; 3]);
+        for b in Baseline::ALL {
+            let (d, s, _) = b.separate(&image, w as u32, h as u32, Some(WHITE)).unwrap();
+            let err = max_abs_diff(&d, &truth);
+            assert!(err < 2.0 / 255.0, "{}: max diffuse error {err}", b.name());
+            let sum: Vec<f32> = d.iter().zip(&s).map(|(a, b)| a + b).collect();
+            assert!(max_abs_diff(&sum, &image) < 1e-6);
+        }
+    }
+
+    #[test]
+    fn baseline_tinted_patch_with_known_illuminant() {
+        let (w, h) = (128, 96);
+        let light = [1.2, 1.0, 0.7];
+        let (image, truth) = patch_with_blob(w, h, [0.3, 0.6, 0.15], (40.0, 48.0, 8.0, 0.4), light);
+        for b in Baseline::ALL {
+            let (d, _, g) = b
+                .separate(&image, w as u32, h as u32, Some(light.map(f64::from)))
+                .unwrap();
+            assert!((g.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+            let err = max_abs_diff(&d, &truth);
+            assert!(err < 2.0 / 255.0, "{}: max diffuse error {err}", b.name());
+        }
+    }
+
+    #[test]
+    fn baseline_image_without_specular_is_nearly_unchanged() {
+        // Three diffuse colours under smooth shading, no highlight at all.
+        let (w, h) = (120, 90);
+        let colours = [[0.7, 0.2, 0.1], [0.1, 0.5, 0.3], [0.2, 0.25, 0.7]];
+        let mut image = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let shade = 0.3 + 0.7 * ((x as f32 / w as f32) * (1.0 - 0.5 * y as f32 / h as f32));
+                let c = colours[(x * 3 / w + y / 45) % 3];
+                image.extend(c.iter().map(|v| v * shade));
+            }
+        }
+        for b in Baseline::ALL {
+            let (d, s, _) = b.separate(&image, w as u32, h as u32, Some(WHITE)).unwrap();
+            let err = max_abs_diff(&d, &image);
+            let max_s = s.iter().fold(0.0f32, |a, v| a.max(*v));
+            assert!(err < 2.0 / 255.0, "{}: changed by {err}", b.name());
+            assert!(max_s < 2.0 / 255.0, "{}: specular {max_s}", b.name());
+        }
+    }
+}
