@@ -63,9 +63,10 @@ pub(crate) fn joint_bilateral_grid(
     let gw = (width as f32 / cell).ceil() as usize;
     let gh = (height as f32 / cell).ceil() as usize;
     let gd = ((gmax - gmin) / cell_r).floor() as usize + 2;
+    let inv_cell_r = 1.0 / cell_r;
     let z_of = |g: f32| -> (usize, f32) {
         let g = if g.is_finite() { g } else { gmin };
-        let z = ((g - gmin) / cell_r).max(0.0);
+        let z = ((g - gmin) * inv_cell_r).max(0.0);
         let z0 = (z as usize).min(gd - 2);
         (z0, (z - z0 as f32).min(1.0))
     };

@@ -184,29 +184,43 @@ pub(crate) fn clean(v: f32) -> f32 {
 
 /// The image's pixels with [`clean`] applied.
 pub(crate) fn clean_pixels(image: ImageRef<'_>) -> Vec<[f32; 3]> {
+    use rayon::prelude::*;
     image
         .data
-        .chunks_exact(3)
+        .par_chunks_exact(3)
         .map(|p| [clean(p[0]), clean(p[1]), clean(p[2])])
         .collect()
 }
 
-/// Builds the two parts from the cleaned pixels and a grey specular value per pixel, clamped to
-/// `[0, min channel]` so the diffuse part stays non-negative and the parts add up to the input.
-pub(crate) fn separated_from_grey_specular(pixels: &[[f32; 3]], specular: &[f32]) -> Separated {
+/// Pixels per parallel work item of the per-pixel passes.
+pub(crate) const PIXEL_CHUNK: usize = 16_384;
+
+/// Builds the two parts from the image and a grey specular value per pixel (`specular_of(index, cleaned
+/// pixel)`), clamped to `[0, min channel]` so the diffuse part stays non-negative and the parts add up to
+/// the cleaned input.
+pub(crate) fn separated_from_grey_specular(
+    data: &[f32],
+    specular_of: impl Fn(usize, [f32; 3]) -> f32 + Sync,
+) -> Separated {
     use rayon::prelude::*;
-    let mut diffuse = vec![0.0f32; pixels.len() * 3];
-    let mut spec = vec![0.0f32; pixels.len() * 3];
+    let mut diffuse = vec![0.0f32; data.len()];
+    let mut spec = vec![0.0f32; data.len()];
     diffuse
-        .par_chunks_mut(3 * 4096)
-        .zip(spec.par_chunks_mut(3 * 4096))
+        .par_chunks_mut(3 * PIXEL_CHUNK)
+        .zip(spec.par_chunks_mut(3 * PIXEL_CHUNK))
         .enumerate()
         .for_each(|(chunk, (d, s))| {
-            let start = chunk * 4096;
-            for (i, (dp, sp)) in d.chunks_exact_mut(3).zip(s.chunks_exact_mut(3)).enumerate() {
-                let p = pixels[start + i];
+            let start = chunk * PIXEL_CHUNK;
+            let src = &data[3 * start..3 * start + d.len()];
+            for (i, ((dp, sp), p)) in d
+                .chunks_exact_mut(3)
+                .zip(s.chunks_exact_mut(3))
+                .zip(src.chunks_exact(3))
+                .enumerate()
+            {
+                let p = [clean(p[0]), clean(p[1]), clean(p[2])];
                 let min = p[0].min(p[1]).min(p[2]);
-                let v = specular[start + i];
+                let v = specular_of(start + i, p);
                 let v = if v.is_finite() {
                     v.clamp(0.0, min)
                 } else {

@@ -104,19 +104,15 @@ impl RatioInputs {
                 Some(*v)
             })
             .collect();
-        let specular: Vec<f32> = self
-            .pixels
-            .par_iter()
-            .zip(labels)
-            .map(|(p, l)| match l.and_then(|k| ratio[k]) {
+        separated_from_grey_specular(self.pixels.as_flattened(), |i, p| {
+            match labels[i].and_then(|k| ratio[k]) {
                 Some(q) => {
                     let (min, max) = (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]));
                     (max - q * (max - min)).max(0.0)
                 }
                 None => 0.0,
-            })
-            .collect();
-        separated_from_grey_specular(&self.pixels, &specular)
+            }
+        })
     }
 }
 

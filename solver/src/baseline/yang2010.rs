@@ -24,13 +24,17 @@
 //! - the loop stops after at most [`YANG_MAX_ITERATIONS`] rounds (it converges in a handful);
 //! - the bilateral filter is the grid of [`super::bilateral`] (cells of σ_s/4 and σ_r/2), not Yang's
 //!   PBFIC O(1) filter; both are constant-time approximations of the same filter.
+//!
+//! Speed (the ignored test `baseline_yang2010_timing_6000x4000`, release, 2 threads): a 6000×4000 image
+//! takes about 1.5 CPU-seconds in all (under 1 s wall on two free cores; 2.2-3.3 s wall measured on the
+//! shared build machine at load ≈ 8), one grid pass about 0.66-0.78 s wall under that load.
 
 use rayon::prelude::*;
 
 use crate::samples::ImageRef;
 
 use super::bilateral::joint_bilateral_grid;
-use super::{check_image, clean_pixels, separated_from_grey_specular, BaselineError, Separated};
+use super::{check_image, clean, separated_from_grey_specular, BaselineError, Separated};
 
 /// Range σ of the joint bilateral filter, in chromaticity units (paper and SIHR).
 pub const YANG_SIGMA_RANGE: f32 = 0.04;
@@ -58,11 +62,12 @@ fn yang2010_with_filter(
 ) -> Result<Separated, BaselineError> {
     check_image(image)?;
     let (width, height) = (image.width as usize, image.height as usize);
-    let pixels = clean_pixels(image);
     // σ_max and λ_max per pixel.
-    let (mut sigma_max, lambda_max): (Vec<f32>, Vec<f32>) = pixels
-        .par_iter()
+    let (mut sigma_max, lambda_max): (Vec<f32>, Vec<f32>) = image
+        .data
+        .par_chunks_exact(3)
         .map(|p| {
+            let p = [clean(p[0]), clean(p[1]), clean(p[2])];
             let total = p[0] + p[1] + p[2];
             if total <= 0.0 {
                 return (0.0, 0.0);
@@ -102,19 +107,15 @@ fn yang2010_with_filter(
             .for_each(|(s, f)| *s = s.max(*f));
     }
 
-    let specular: Vec<f32> = pixels
-        .par_iter()
-        .zip(&sigma_max)
-        .map(|(p, &smax)| {
-            if smax <= 1.0 / 3.0 + TOL {
-                return 0.0;
-            }
-            let total = p[0] + p[1] + p[2];
-            let imax = p[0].max(p[1]).max(p[2]);
-            (imax - smax * total) / (1.0 - 3.0 * smax)
-        })
-        .collect();
-    Ok(separated_from_grey_specular(&pixels, &specular))
+    Ok(separated_from_grey_specular(image.data, |i, p| {
+        let smax = sigma_max[i];
+        if smax <= 1.0 / 3.0 + TOL {
+            return 0.0;
+        }
+        let total = p[0] + p[1] + p[2];
+        let imax = p[0].max(p[1]).max(p[2]);
+        (imax - smax * total) / (1.0 - 3.0 * smax)
+    }))
 }
 
 #[cfg(test)]
@@ -291,6 +292,18 @@ mod tests {
     fn baseline_yang2010_timing_6000x4000() {
         let (w, h) = (6000usize, 4000usize);
         let (image, ..) = textured_sphere(w, h, 60.0);
+        // CPU seconds of this process (utime + stime, /proc/self/stat fields 14-15, 100 ticks/s): on a
+        // shared machine the wall time depends on the other load, the CPU time much less.
+        let cpu = || -> f64 {
+            let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+            let after = stat.rsplit(')').next().unwrap_or("");
+            let f: Vec<f64> = after
+                .split_whitespace()
+                .map(|v| v.parse().unwrap_or(0.0))
+                .collect();
+            (f.get(11).unwrap_or(&0.0) + f.get(12).unwrap_or(&0.0)) / 100.0
+        };
+        let cpu0 = cpu();
         let start = std::time::Instant::now();
         let out = yang2010(ImageRef {
             width: w as u32,
@@ -299,10 +312,23 @@ mod tests {
         })
         .unwrap();
         let secs = start.elapsed().as_secs_f64();
+        let cpu_secs = cpu() - cpu0;
         eprintln!(
-            "yang2010 6000x4000: {secs:.3} s on {} threads",
+            "yang2010 6000x4000: {secs:.3} s wall, {cpu_secs:.2} s CPU, on {} threads",
             rayon::current_num_threads()
         );
         assert_eq!(out.diffuse.len(), image.len());
+        // One filtering round alone, for the report.
+        let guide: Vec<f32> = image
+            .chunks_exact(3)
+            .map(|p| p[0] / (p[0] + p[1] + p[2] + 1e-6))
+            .collect();
+        let start = std::time::Instant::now();
+        let f = joint_bilateral_grid(&guide, &guide, w, h, 1000.0, YANG_SIGMA_RANGE);
+        eprintln!(
+            "one joint bilateral grid pass 6000x4000: {:.3} s",
+            start.elapsed().as_secs_f64()
+        );
+        assert_eq!(f.len(), w * h);
     }
 }
