@@ -186,6 +186,7 @@ mod tests {
             })
             .unwrap();
             let err = angle_deg(est, light);
+            eprintln!("iic: light {light:?}, estimate {est:?}, {err:.3}°");
             assert!(err < 2.0, "light {light:?}: estimate {est:?}, {err:.2}°");
         }
     }
