@@ -21,16 +21,21 @@ pub mod pipeline;
 pub mod raster;
 /// Deterministic parallel sums and the ordered per-vertex scatter of per-pixel contributions.
 pub mod reduce;
+/// The default variant's stage 2: L1 prior on the specular, diffuse at pixel resolution, alternating closed forms.
+pub mod robust;
 /// The usable pixels of every view (Ω_j) with triangles, weights and colours; saturation; mirror directions.
 pub mod samples;
 /// Real spherical harmonics of order 2: lighting radiance, Lambertian shading, sphere directions.
 pub mod sh;
+/// Midpoint subdivision of the mesh to about one vertex per pixel.
+pub mod subdivide;
 #[cfg(test)]
 #[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
 mod test_scene;
 
 pub use error::SolverError;
 pub use pipeline::{
-    separate, separate_with_progress, SceneInput, Separation, Settings, ViewInput, ViewSeparation,
+    separate, separate_with_progress, DiffuseResolution, SceneInput, Separation, Settings, Variant,
+    ViewInput, ViewSeparation,
 };
 pub use samples::ImageRef;

@@ -216,6 +216,19 @@ pub struct RunArgs {
     /// `mirror`: stage 1 only; `dichromatic`: stage 1 then stage 2 (the paper).
     #[arg(long, value_enum, default_value_t = ModelArg::Dichromatic)]
     pub model: ModelArg,
+    /// `robust` (default): stage 2 with an L1 prior on the specular and the diffuse at pixel resolution;
+    /// `paper`: stage 2 exactly as the paper (its anchor; drifts into dark blotches on real meshes).
+    #[arg(long, value_enum, default_value_t = VariantArg::Robust)]
+    pub variant: VariantArg,
+    /// Robust variant: `auto` subdivides the mesh until a vertex covers about one pixel of the finest
+    /// view; N subdivides N times (0 keeps the input mesh; each level multiplies the vertices by 4).
+    #[arg(long, default_value = "auto", value_parser = parse_diffuse_resolution)]
+    pub diffuse_resolution: DiffuseResolutionArg,
+    /// Robust variant: weight μ of the L1 prior on the specular (linear units along the unit light colour).
+    /// A residual along the light's colour below μ is not specular. The default 0.01 is about twice the
+    /// sensor noise of a mid-tone 8-bit pixel: lower turns noise into specular, higher leaves faint sheen.
+    #[arg(long, value_name = "MU", default_value_t = 0.01)]
+    pub specular_prior: f64,
     /// Weight of the non-negativity term E_NN.
     #[arg(long, default_value_t = 10.0)]
     pub lambda_nn: f64,
@@ -255,6 +268,35 @@ pub enum ModelArg {
     Mirror,
     /// Stages 1 and 2.
     Dichromatic,
+}
+
+/// `--variant`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum VariantArg {
+    /// The paper's stage 2 as written.
+    Paper,
+    /// The L1 prior and the pixel-resolution diffuse.
+    Robust,
+}
+
+/// `--diffuse-resolution`: `auto` or a level count.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DiffuseResolutionArg {
+    /// About one pixel per vertex.
+    Auto,
+    /// This many subdivision levels.
+    Levels(u32),
+}
+
+fn parse_diffuse_resolution(s: &str) -> Result<DiffuseResolutionArg, String> {
+    if s.eq_ignore_ascii_case("auto") {
+        return Ok(DiffuseResolutionArg::Auto);
+    }
+    match s.parse::<u32>() {
+        Ok(n) if n <= 4 => Ok(DiffuseResolutionArg::Levels(n)),
+        Ok(n) => Err(format!("at most 4 subdivision levels, got {n}")),
+        Err(_) => Err(format!("expected `auto` or a level count 0..=4, got `{s}`")),
+    }
 }
 
 /// `--input-encoding`.

@@ -273,6 +273,18 @@ fn settings_from_args(args: &RunArgs, encoding: Encoding, views: &[LoadedView]) 
             ModelArg::Mirror => ReflectionModel::Mirror,
             ModelArg::Dichromatic => ReflectionModel::Dichromatic,
         },
+        variant: match args.variant {
+            crate::cli::VariantArg::Paper => hlr_solver::Variant::Paper,
+            crate::cli::VariantArg::Robust => hlr_solver::Variant::Robust,
+        },
+        diffuse_resolution: match args.diffuse_resolution {
+            crate::cli::DiffuseResolutionArg::Auto => hlr_solver::DiffuseResolution::Auto,
+            crate::cli::DiffuseResolutionArg::Levels(n) => hlr_solver::DiffuseResolution::Levels(n),
+        },
+        robust: hlr_solver::robust::RobustSettings {
+            prior: args.specular_prior,
+            ..Default::default()
+        },
         lambda_nn: args.lambda_nn,
         lambda_osp: args.lambda_osp,
         no_nn: args.no_nn,

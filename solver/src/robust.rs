@@ -1,0 +1,450 @@
+//! The default variant's stage 2 (DESIGN.md, "Where the paper's method breaks"): the dichromatic model
+//! `I_j(x) = D_j(x) + g_j(x) C` with the diffuse given per vertex of a mesh fine enough that one vertex covers
+//! about one pixel, and a prior that makes the least specular consistent with all views the answer.
+//!
+//! Objective (each term a mean over the samples, as the paper's energies):
+//! `E = mean ρ(I − D − g C) + 2μ · mean g`, `g ≥ 0`, with `ρ` the Huber loss of the residual's length.
+//! The `2μ g` term is an L1 prior on the specular: it is what the paper's stage 2 lacks. Without it the
+//! objective is flat along "lower a vertex's diffuse along C, raise g in every pixel that sees it"; with it the
+//! least specular wins, so the diffuse along C rises until the views that do not see a highlight there are
+//! fitted, and only residuals that stand clear of the noise along C become specular.
+//!
+//! It is solved by alternating closed forms, which makes it fast and free of learning rates:
+//! - given `D`, each pixel's `g = max(0, ⟨I − D, C⟩ − μ)` (‖C‖ = 1): the soft threshold that minimises
+//!   `(⟨I − D, C⟩ − g)² + 2μ g` over `g ≥ 0` ([`specular_from_residual`]);
+//! - given `g`, each vertex's diffuse is the barycentric-weighted mean of `I − g C` over all its
+//!   observations, every observation weighted by the Huber weight of its residual (one IRLS step), so that
+//!   pixels the mesh maps to the wrong surface point (misregistration, silhouettes, dents) count less.
+//!
+//! The problem is convex (quadratic plus a linear term under a sign constraint), so the alternation goes to
+//! its minimum; starting from the mean of all observations (above the answer), it descends geometrically.
+//!
+//! The light's chromaticity `C` is estimated before, from the cross-view differences of every fine vertex
+//! ([`chroma_from_cross_view`]): a surface point seen with and without its highlight differs by `g C` alone,
+//! so the largest such differences point along `C`, whatever the surface's own colour.
+
+use rayon::prelude::*;
+
+use crate::energy::{EnergyTerms, Problem};
+use crate::model::render3;
+use crate::model::widen;
+use crate::reduce::scatter_to_vertices;
+use crate::samples::{view_direction, ViewSamples};
+
+/// The least cosine between a vertex's normal and its direction to the camera for a view to enter the
+/// chromaticity estimate (60° off the normal at most).
+const MIN_FACING: f64 = 0.5;
+
+/// The settings of [`robust_separation`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobustSettings {
+    /// `μ`, the weight of the L1 prior on `g` (linear radiance units along the unit `C`).
+    pub prior: f64,
+    /// Alternation rounds.
+    pub iterations: usize,
+    /// Huber threshold `δ` of the residual length (linear units).
+    pub huber: f64,
+    /// Standard deviation in pixels of the Gaussian that smooths the residual along `C` within each view
+    /// before the threshold (0: none). Highlights are smooth lobes; sensor noise and the texture the mesh
+    /// misregisters by a pixel or two are not, and would otherwise become specular.
+    pub smoothing: f64,
+}
+
+impl Default for RobustSettings {
+    fn default() -> Self {
+        RobustSettings {
+            // About twice the sensor noise of a mid-tone pixel along C (≈ 0.006 linear for 8-bit sRGB
+            // input): smaller lets noise become specular, larger leaves faint highlights in.
+            prior: 0.01,
+            iterations: 6,
+            huber: 0.03,
+            smoothing: 1.5,
+        }
+    }
+}
+
+/// What [`robust_separation`] found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobustResult {
+    /// Diffuse radiance per (fine) vertex, RGB.
+    pub diffuse: Vec<[f64; 3]>,
+    /// Specular intensity per sample of every view.
+    pub g: Vec<Vec<f32>>,
+    /// The objective before every round and at the end: `data` the mean Huber residual, `nn` the L1 prior
+    /// `2μ mean g`, `osp` 0; `total` their sum.
+    pub history: Vec<EnergyTerms>,
+}
+
+/// The `g ≥ 0` minimising `(⟨r, C⟩ − g)² + 2μ g` for a unit `C`: the residual along `C` soft-thresholded by
+/// `μ`. The separation decides the support this way (on the smoothed residual) and then debiases the values
+/// with the garrote (see `view_specular`).
+pub fn specular_from_residual(r: [f64; 3], chroma: [f64; 3], prior: f64) -> f64 {
+    let along = r[0] * chroma[0] + r[1] * chroma[1] + r[2] * chroma[2];
+    (along - prior).max(0.0)
+}
+
+fn huber_weight(len: f64, delta: f64) -> f64 {
+    if len <= delta {
+        1.0
+    } else {
+        delta / len
+    }
+}
+
+fn huber_loss(len: f64, delta: f64) -> f64 {
+    if len <= delta {
+        len * len
+    } else {
+        delta * (2.0 * len - delta)
+    }
+}
+
+/// Per vertex, the barycentric-weighted sum of `f(view, sample)` over every view's samples (RGB and
+/// weight); `weight(view, sample)` scales each sample's barycentric weights.
+fn vertex_means(
+    problem: &Problem,
+    value: impl Fn(usize, &ViewSamples, usize) -> ([f64; 3], f64) + Sync,
+) -> Vec<[f64; 4]> {
+    let mut acc = vec![[0.0f64; 4]; problem.vertex_count()];
+    let mut scratch = Vec::new();
+    for (j, view) in problem.views.iter().enumerate() {
+        scatter_to_vertices(
+            view,
+            &mut scratch,
+            None,
+            &mut acc,
+            |c, local, _| {
+                for s in view.chunk_range(c) {
+                    let (v, h) = value(j, view, s);
+                    let w = view.weights(s);
+                    for t in 0..3 {
+                        let slot = &mut local[view.corner[s][t] as usize];
+                        let wt = w[t] * h;
+                        for k in 0..3 {
+                            slot[k] += wt * v[k];
+                        }
+                        slot[3] += wt;
+                    }
+                }
+            },
+            |()| {},
+        );
+    }
+    acc
+}
+
+fn normalised(sum: &[[f64; 4]], fallback: [f64; 3]) -> Vec<[f64; 3]> {
+    sum.par_iter()
+        .map(|a| {
+            if a[3] > 1e-9 {
+                [a[0] / a[3], a[1] / a[3], a[2] / a[3]]
+            } else {
+                fallback
+            }
+        })
+        .collect()
+}
+
+/// The light's chromaticity from cross-view differences: for every vertex seen (with enough weight) by two
+/// or more views, the difference between its brightest and its darkest view's mean observation; the
+/// normalised sum of the largest `fraction` of these differences (by their sum over channels), negative
+/// channels clamped to 0. `None` when no vertex is seen twice or the differences sum to nothing.
+pub fn chroma_from_cross_view(problem: &Problem, fraction: f64) -> Option<[f64; 3]> {
+    let n = problem.vertex_count();
+    let mut lo = vec![[f64::INFINITY; 4]; n];
+    let mut hi = vec![[f64::NEG_INFINITY; 4]; n];
+    let mut acc = vec![[0.0f64; 4]; n];
+    let mut scratch = Vec::new();
+    for view in &problem.views {
+        acc.par_iter_mut().for_each(|a| *a = [0.0; 4]);
+        scatter_to_vertices(
+            view,
+            &mut scratch,
+            None,
+            &mut acc,
+            |c, local, _| {
+                for s in view.chunk_range(c) {
+                    let w = view.weights(s);
+                    let rgb = view.rgb[s].map(f64::from);
+                    for t in 0..3 {
+                        let slot = &mut local[view.corner[s][t] as usize];
+                        for k in 0..3 {
+                            slot[k] += w[t] * rgb[k];
+                        }
+                        slot[3] += w[t];
+                    }
+                }
+            },
+            |()| {},
+        );
+        let (positions, normals) = (&problem.positions, &problem.normals);
+        lo.par_iter_mut()
+            .zip(hi.par_iter_mut())
+            .zip(acc.par_iter())
+            .enumerate()
+            .for_each(|(v, ((l, h), a))| {
+                // Half a pixel's weight at least (a vertex at the edge of a view's coverage is too noisy), and
+                // facing the camera: near the silhouette the mesh's error maps the backdrop or another part
+                // of the surface onto the vertex, and those differences are not along C.
+                let o = view_direction(widen(positions[v]), view.centre);
+                let n = widen(normals[v]);
+                let facing = o[0] * n[0] + o[1] * n[1] + o[2] * n[2];
+                if a[3] >= 0.5 && facing >= MIN_FACING {
+                    let m = [a[0] / a[3], a[1] / a[3], a[2] / a[3]];
+                    let lum = m[0] + m[1] + m[2];
+                    if lum < l[3] {
+                        *l = [m[0], m[1], m[2], lum];
+                    }
+                    if lum > h[3] {
+                        *h = [m[0], m[1], m[2], lum];
+                    }
+                }
+            });
+    }
+    let mut diffs: Vec<[f64; 4]> = lo
+        .iter()
+        .zip(&hi)
+        .filter(|(l, h)| l[3].is_finite() && h[3] > l[3])
+        .map(|(l, h)| [h[0] - l[0], h[1] - l[1], h[2] - l[2], h[3] - l[3]])
+        .collect();
+    if diffs.is_empty() {
+        return None;
+    }
+    let keep = ((diffs.len() as f64 * fraction).ceil() as usize).clamp(1, diffs.len());
+    diffs.select_nth_unstable_by(keep - 1, |a, b| b[3].total_cmp(&a[3]));
+    let mut sum = [0.0f64; 3];
+    for d in &diffs[..keep] {
+        for k in 0..3 {
+            sum[k] += d[k];
+        }
+    }
+    let sum = sum.map(|x| x.max(0.0));
+    let len = (sum[0] * sum[0] + sum[1] * sum[1] + sum[2] * sum[2]).sqrt();
+    (len > 0.0 && len.is_finite()).then(|| sum.map(|x| x / len))
+}
+
+/// A normalised Gaussian blur of `value` over the pixels where `weight > 0` (separable, radius 3σ).
+fn masked_blur(width: usize, height: usize, value: &mut [f64], weight: &mut [f64], sigma: f64) {
+    if sigma <= 0.0 || width == 0 {
+        return;
+    }
+    let radius = (3.0 * sigma).ceil() as isize;
+    let kernel: Vec<f64> = (-radius..=radius)
+        .map(|i| (-0.5 * (i as f64 / sigma).powi(2)).exp())
+        .collect();
+    let pass = |src: &[f64], dst: &mut [f64], horizontal: bool| {
+        dst.par_chunks_mut(width).enumerate().for_each(|(y, row)| {
+            for (x, out) in row.iter_mut().enumerate() {
+                let mut acc = 0.0;
+                for (k, w) in kernel.iter().enumerate() {
+                    let o = k as isize - radius;
+                    let (xx, yy) = if horizontal {
+                        (x as isize + o, y as isize)
+                    } else {
+                        (x as isize, y as isize + o)
+                    };
+                    if xx >= 0 && yy >= 0 && (xx as usize) < width && (yy as usize) < height {
+                        acc += w * src[yy as usize * width + xx as usize];
+                    }
+                }
+                *out = acc;
+            }
+        });
+    };
+    let mut tmp = vec![0.0; value.len()];
+    for buf in [value, weight] {
+        pass(buf, &mut tmp, true);
+        pass(&tmp, buf, false);
+    }
+}
+
+/// Each sample's `g` given the per-vertex diffuse: the residual along `C`, smoothed within the view over
+/// the view's samples, soft-thresholded by `μ`.
+fn view_specular(
+    view: &ViewSamples,
+    diffuse: &[[f64; 3]],
+    chroma: [f64; 3],
+    settings: &RobustSettings,
+) -> Vec<f64> {
+    let along: Vec<f64> = (0..view.len())
+        .into_par_iter()
+        .with_min_len(4096)
+        .map(|s| {
+            let i = view.rgb[s].map(f64::from);
+            let dd = render3(view, s, diffuse);
+            (0..3).map(|k| (i[k] - dd[k]) * chroma[k]).sum()
+        })
+        .collect();
+    let smoothed = if settings.smoothing > 0.0 {
+        let (w, h) = (view.width as usize, view.height as usize);
+        let mut value = vec![0.0; w * h];
+        let mut weight = vec![0.0; w * h];
+        for (s, &p) in view.pixel.iter().enumerate() {
+            value[p as usize] = along[s];
+            weight[p as usize] = 1.0;
+        }
+        masked_blur(w, h, &mut value, &mut weight, settings.smoothing);
+        view.pixel
+            .iter()
+            .map(|&p| value[p as usize] / weight[p as usize].max(1e-12))
+            .collect()
+    } else {
+        along
+    };
+    // The non-negative garrote of the L1 prior's support: zero below μ like the soft threshold, but
+    // `a − μ²/a` above it, so a clear highlight is removed whole instead of being shrunk by μ everywhere.
+    let mu = settings.prior;
+    smoothed
+        .into_iter()
+        .map(|a| if a > mu { a - mu * mu / a } else { 0.0 })
+        .collect()
+}
+
+/// The light's chromaticity re-estimated from a separation: the normalised sum of the residuals `I − D` of
+/// the samples with the largest `fraction` of `g` (negative channels clamped to 0). `D` is the mean of the
+/// views that see no highlight, not their darkest one, so unlike [`chroma_from_cross_view`] the texture's
+/// noise does not bias the direction towards the surface's colour. `None` when no sample is specular.
+pub fn chroma_from_residuals(
+    problem: &Problem,
+    diffuse: &[[f64; 3]],
+    g: &[Vec<f32>],
+    fraction: f64,
+) -> Option<[f64; 3]> {
+    let mut all: Vec<f32> = g.iter().flatten().copied().filter(|&x| x > 0.0).collect();
+    if all.is_empty() {
+        return None;
+    }
+    let keep = ((all.len() as f64 * fraction).ceil() as usize).clamp(1, all.len());
+    let (_, &mut threshold, _) = all.select_nth_unstable_by(keep - 1, |a, b| b.total_cmp(a));
+    let mut sum = [0.0f64; 3];
+    for (view, g) in problem.views.iter().zip(g) {
+        for (s, &gs) in g.iter().enumerate() {
+            if gs >= threshold {
+                let dd = render3(view, s, diffuse);
+                for k in 0..3 {
+                    sum[k] += f64::from(view.rgb[s][k]) - dd[k];
+                }
+            }
+        }
+    }
+    let sum = sum.map(|x| x.max(0.0));
+    let len = (sum[0] * sum[0] + sum[1] * sum[1] + sum[2] * sum[2]).sqrt();
+    (len > 0.0 && len.is_finite()).then(|| sum.map(|x| x / len))
+}
+
+/// Runs the alternation (see the module documentation) for a unit chromaticity `chroma`.
+pub fn robust_separation(
+    problem: &Problem,
+    chroma: [f64; 3],
+    settings: &RobustSettings,
+    on_round: &mut dyn FnMut(usize, &EnergyTerms),
+) -> RobustResult {
+    let mu = settings.prior;
+    let delta = settings.huber;
+    let total = problem.usable().max(1) as f64;
+    let all = vertex_means(problem, |_, v, s| (v.rgb[s].map(f64::from), 1.0));
+    let global = {
+        let s = all.iter().fold([0.0f64; 4], |mut a, b| {
+            for k in 0..4 {
+                a[k] += b[k];
+            }
+            a
+        });
+        [0, 1, 2].map(|k| s[k] / s[3].max(1e-9))
+    };
+    let mut diffuse = normalised(&all, global);
+    let mut history = Vec::with_capacity(settings.iterations + 1);
+
+    // The terms at the current diffuse and specular.
+    let terms_at = |diffuse: &[[f64; 3]], g: &[Vec<f64>]| -> EnergyTerms {
+        let (mut data, mut prior) = (0.0, 0.0);
+        for (view, g) in problem.views.iter().zip(g) {
+            let (d, p) = (0..view.len())
+                .into_par_iter()
+                .with_min_len(4096)
+                .map(|s| {
+                    let i = view.rgb[s].map(f64::from);
+                    let dd = render3(view, s, diffuse);
+                    let e = [0, 1, 2].map(|k| i[k] - dd[k] - g[s] * chroma[k]);
+                    let len = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+                    (huber_loss(len, delta), g[s])
+                })
+                .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+            data += d;
+            prior += p;
+        }
+        let data = data / total;
+        let nn = 2.0 * mu * prior / total;
+        EnergyTerms {
+            total: data + nn,
+            data,
+            nn,
+            osp: 0.0,
+        }
+    };
+    let specular_at = |diffuse: &[[f64; 3]]| -> Vec<Vec<f64>> {
+        problem
+            .views
+            .iter()
+            .map(|view| view_specular(view, diffuse, chroma, settings))
+            .collect()
+    };
+
+    let mut g = specular_at(&diffuse);
+    for round in 0..settings.iterations {
+        let terms = terms_at(&diffuse, &g);
+        on_round(round, &terms);
+        history.push(terms);
+        let (current, gs) = (&diffuse, &g);
+        let sums = vertex_means(problem, |j, view, s| {
+            let i = view.rgb[s].map(f64::from);
+            let dd = render3(view, s, current);
+            let gj = gs[j][s];
+            let e = [0, 1, 2].map(|k| i[k] - dd[k] - gj * chroma[k]);
+            let len = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+            (
+                [0, 1, 2].map(|k| i[k] - gj * chroma[k]),
+                huber_weight(len, delta),
+            )
+        });
+        diffuse = normalised(&sums, global);
+        g = specular_at(&diffuse);
+    }
+    let terms = terms_at(&diffuse, &g);
+    on_round(settings.iterations, &terms);
+    history.push(terms);
+    let g = g
+        .into_iter()
+        .map(|v| v.into_iter().map(|x| x as f32).collect())
+        .collect();
+    RobustResult {
+        diffuse,
+        g,
+        history,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn residuals_below_the_prior_along_c_are_not_specular() {
+        let c = [0.6, 0.64, 0.48];
+        assert_eq!(specular_from_residual([0.005, 0.005, 0.005], c, 0.01), 0.0);
+        assert_eq!(specular_from_residual([-0.2, 0.1, 0.0], c, 0.01), 0.0);
+        let g = specular_from_residual([0.06, 0.064, 0.048], c, 0.01);
+        assert!((g - 0.09).abs() < 1e-12, "{g}");
+        // Perpendicular residuals do not enter g.
+        let g = specular_from_residual([0.64, -0.6, 0.0], c, 0.0);
+        assert!(g.abs() < 1e-12);
+    }
+
+    #[test]
+    fn huber_weight_and_loss_agree() {
+        assert_eq!(huber_weight(0.01, 0.03), 1.0);
+        assert!((huber_weight(0.06, 0.03) - 0.5).abs() < 1e-12);
+        assert!((huber_loss(0.02, 0.03) - 0.0004).abs() < 1e-12);
+        assert!((huber_loss(0.06, 0.03) - 0.03 * 0.09).abs() < 1e-12);
+    }
+}

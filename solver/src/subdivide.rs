@@ -1,0 +1,213 @@
+//! Midpoint subdivision of a triangle mesh, so that the diffuse can be resolved at image resolution where the
+//! mesh is coarser than the pixels (DESIGN.md, "Where the paper's method breaks": a per-vertex albedo cannot
+//! carry texture finer than the mesh).
+//!
+//! One level splits every triangle into four through its edge midpoints. The surface does not move (the new
+//! vertices lie on the old flat triangles), so every view's raster sees the same surface and only the
+//! vertex ids and barycentric weights change; the old vertices keep their ids (`0..n`) and the new ones follow,
+//! so a per-vertex result on the fine mesh restricts to the coarse mesh by truncation. An edge shared by two
+//! triangles gets one midpoint, so a watertight mesh stays watertight.
+
+use std::collections::HashMap;
+
+/// A mesh with optional per-vertex normals and colours (the solver's view of `colmap_io::Mesh`).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SubdividedMesh {
+    /// Vertex positions: the input's first, then one per edge.
+    pub vertices: Vec<[f32; 3]>,
+    /// Triangles, four per input triangle, with the input's orientation.
+    pub faces: Vec<[u32; 3]>,
+    /// Unit normals (the normalised mean of the edge ends' for new vertices), when the input had them.
+    pub normals: Option<Vec<[f32; 3]>>,
+    /// Colours (the mean of the edge ends'), when the input had them.
+    pub colors: Option<Vec<[f32; 3]>>,
+}
+
+fn mid(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [0, 1, 2].map(|k| 0.5 * (a[k] + b[k]))
+}
+
+fn unit_or(n: [f32; 3], fallback: [f32; 3]) -> [f32; 3] {
+    let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+    if len > 0.0 && len.is_finite() {
+        n.map(|c| c / len)
+    } else {
+        fallback
+    }
+}
+
+/// One level of midpoint subdivision. Faces must name existing vertices (the caller checks); the result
+/// has `n + edges` vertices and `4 × faces` triangles. Fails when the vertex count would overflow `u32`.
+pub fn subdivided_once(
+    vertices: &[[f32; 3]],
+    faces: &[[u32; 3]],
+    normals: Option<&[[f32; 3]]>,
+    colors: Option<&[[f32; 3]]>,
+) -> Result<SubdividedMesh, String> {
+    let mut out_v = vertices.to_vec();
+    let mut out_n = normals.map(|n| n.to_vec());
+    let mut out_c = colors.map(|c| c.to_vec());
+    let mut edge_vertex: HashMap<(u32, u32), u32> = HashMap::with_capacity(faces.len() * 3 / 2 + 1);
+    let mut out_f = Vec::with_capacity(4 * faces.len());
+    for f in faces {
+        let mut m = [0u32; 3];
+        for e in 0..3 {
+            let (a, b) = (f[e], f[(e + 1) % 3]);
+            let key = (a.min(b), a.max(b));
+            m[e] = match edge_vertex.get(&key) {
+                Some(&id) => id,
+                None => {
+                    let id = u32::try_from(out_v.len())
+                        .map_err(|_| "subdivision exceeds 2^32 vertices".to_string())?;
+                    let (pa, pb) = (vertices[a as usize], vertices[b as usize]);
+                    out_v.push(mid(pa, pb));
+                    if let (Some(o), Some(n)) = (out_n.as_mut(), normals) {
+                        let na = n[a as usize];
+                        o.push(unit_or(
+                            mid(na, n[b as usize]),
+                            unit_or(na, [0.0, 0.0, 1.0]),
+                        ));
+                    }
+                    if let (Some(o), Some(c)) = (out_c.as_mut(), colors) {
+                        o.push(mid(c[a as usize], c[b as usize]));
+                    }
+                    edge_vertex.insert(key, id);
+                    id
+                }
+            };
+        }
+        // m[0] on edge (f0, f1), m[1] on (f1, f2), m[2] on (f2, f0); all four keep the input's orientation.
+        out_f.push([f[0], m[0], m[2]]);
+        out_f.push([m[0], f[1], m[1]]);
+        out_f.push([m[2], m[1], f[2]]);
+        out_f.push([m[0], m[1], m[2]]);
+    }
+    Ok(SubdividedMesh {
+        vertices: out_v,
+        faces: out_f,
+        normals: out_n,
+        colors: out_c,
+    })
+}
+
+/// `levels` levels of midpoint subdivision (0 returns the input unchanged).
+pub fn subdivided(
+    vertices: &[[f32; 3]],
+    faces: &[[u32; 3]],
+    normals: Option<&[[f32; 3]]>,
+    colors: Option<&[[f32; 3]]>,
+    levels: u32,
+) -> Result<SubdividedMesh, String> {
+    let mut mesh = SubdividedMesh {
+        vertices: vertices.to_vec(),
+        faces: faces.to_vec(),
+        normals: normals.map(|n| n.to_vec()),
+        colors: colors.map(|c| c.to_vec()),
+    };
+    for _ in 0..levels {
+        mesh = subdivided_once(
+            &mesh.vertices,
+            &mesh.faces,
+            mesh.normals.as_deref(),
+            mesh.colors.as_deref(),
+        )?;
+    }
+    Ok(mesh)
+}
+
+/// The number of subdivision levels that brings `pixels_per_vertex` covered pixels per vertex closest to one
+/// (each level multiplies the vertex count by about four), capped at `max_levels`.
+pub fn levels_for_pixels_per_vertex(pixels_per_vertex: f64, max_levels: u32) -> u32 {
+    if !(pixels_per_vertex.is_finite() && pixels_per_vertex > 1.0) {
+        return 0;
+    }
+    let exact = pixels_per_vertex.ln() / 4.0f64.ln();
+    (exact.round().max(0.0) as u32).min(max_levels)
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
+mod tests {
+    use super::*;
+    use crate::test_scene::icosphere;
+    use proptest::prelude::*;
+
+    /// Every undirected edge of a closed manifold mesh is used by exactly two faces, once in each direction.
+    fn is_watertight(faces: &[[u32; 3]]) -> bool {
+        let mut directed: HashMap<(u32, u32), u32> = HashMap::new();
+        for f in faces {
+            for e in 0..3 {
+                *directed.entry((f[e], f[(e + 1) % 3])).or_default() += 1;
+            }
+        }
+        directed
+            .iter()
+            .all(|(&(a, b), &n)| n == 1 && directed.get(&(b, a)) == Some(&1))
+    }
+
+    #[test]
+    fn a_closed_mesh_stays_closed_and_counts_follow_euler() {
+        let (v, f) = icosphere(1);
+        assert!(is_watertight(&f));
+        let edges = 3 * f.len() / 2;
+        let s = subdivided_once(&v, &f, None, None).unwrap();
+        assert_eq!(s.vertices.len(), v.len() + edges);
+        assert_eq!(s.faces.len(), 4 * f.len());
+        assert!(is_watertight(&s.faces));
+        assert_eq!(&s.vertices[..v.len()], &v[..]);
+        let s2 = subdivided(&v, &f, None, None, 2).unwrap();
+        // Euler characteristic 2 for a sphere: V − E + F = 2.
+        let (nv, nf) = (s2.vertices.len() as i64, s2.faces.len() as i64);
+        assert_eq!(nv - 3 * nf / 2 + nf, 2);
+        assert!(is_watertight(&s2.faces));
+    }
+
+    #[test]
+    fn attributes_are_interpolated_and_orientation_kept() {
+        let v = vec![[0.0f32, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 2.0, 0.0]];
+        let f = vec![[0u32, 1, 2]];
+        let n = vec![[0.0f32, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]];
+        let c = vec![[0.0f32, 0.2, 0.4], [1.0, 0.2, 0.0], [0.5, 0.5, 0.5]];
+        let s = subdivided_once(&v, &f, Some(&n), Some(&c)).unwrap();
+        assert_eq!(s.vertices.len(), 6);
+        assert_eq!(s.vertices[3], [1.0, 0.0, 0.0]);
+        assert_eq!(s.colors.as_ref().unwrap()[3], [0.5, 0.2, 0.2]);
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        let n3 = s.normals.as_ref().unwrap()[3];
+        assert!((n3[0] - h).abs() < 1e-6 && n3[1].abs() < 1e-6 && (n3[2] - h).abs() < 1e-6);
+        let normal = |t: [u32; 3]| {
+            let p = t.map(|i| s.vertices[i as usize]);
+            let e1 = [0, 1, 2].map(|k| p[1][k] - p[0][k]);
+            let e2 = [0, 1, 2].map(|k| p[2][k] - p[0][k]);
+            e1[0] * e2[1] - e1[1] * e2[0]
+        };
+        assert!(s.faces.iter().all(|&t| normal(t) > 0.0));
+        let area: f32 = s.faces.iter().map(|&t| 0.5 * normal(t)).sum();
+        assert!((area - 2.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn levels_bring_the_pixels_per_vertex_near_one() {
+        assert_eq!(levels_for_pixels_per_vertex(17.0, 4), 2);
+        assert_eq!(levels_for_pixels_per_vertex(4.2, 4), 1);
+        assert_eq!(levels_for_pixels_per_vertex(0.5, 4), 0);
+        assert_eq!(levels_for_pixels_per_vertex(f64::NAN, 4), 0);
+        assert_eq!(levels_for_pixels_per_vertex(1e9, 3), 3);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn subdivision_keeps_the_surface_and_closedness(level in 0u32..3, scale in 0.1f32..10.0) {
+            let (v, f) = icosphere(level);
+            let v: Vec<[f32; 3]> = v.iter().map(|p| p.map(|c| c * scale)).collect();
+            let s = subdivided(&v, &f, None, None, 1).unwrap();
+            prop_assert!(is_watertight(&s.faces));
+            // New vertices lie on segments between old ones: inside the old sphere's radius.
+            for p in &s.vertices {
+                let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+                prop_assert!(r <= scale * 1.0001);
+            }
+        }
+    }
+}
