@@ -28,7 +28,7 @@ pub use image_file::{
     check_dimensions, check_size, image_dimensions, read_image, write_exr, write_image, Encoding,
     FileFormat, ImageInfo, RgbImage,
 };
-pub use mesh::{read_ply, write_ply, Mesh};
+pub use mesh::{read_ply, write_ply, Mesh, MeshDefects};
 pub use pose::Rigid3;
 pub use sparse::{
     detect_format, detect_text_dialect, read_binary, read_reconstruction, read_text, write_binary,

@@ -776,6 +776,77 @@ fn write_ply_to(out: &mut impl Write, mesh: &Mesh) -> std::io::Result<()> {
     Ok(())
 }
 
+/// Counts of the defects reconstructed meshes commonly have. None of them stops a run (the rasterizer's z-buffer
+/// and the solver tolerate them); they are reported so a user knows what the mesh is like.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct MeshDefects {
+    /// Faces with two equal corners or zero area.
+    pub zero_area_faces: usize,
+    /// Faces whose corner set repeats an earlier face's (either orientation).
+    pub duplicate_faces: usize,
+    /// Vertices no face uses.
+    pub unreferenced_vertices: usize,
+    /// Edges used by exactly one face (holes and open borders).
+    pub boundary_edges: usize,
+    /// Edges used by more than two faces.
+    pub non_manifold_edges: usize,
+}
+
+impl Mesh {
+    /// Counts the mesh's defects ([`MeshDefects`]).
+    pub fn defects(&self) -> MeshDefects {
+        use std::collections::{HashMap, HashSet};
+        let mut d = MeshDefects::default();
+        let mut used = vec![false; self.vertices.len()];
+        let mut seen_faces: HashSet<[u32; 3]> = HashSet::with_capacity(self.faces.len());
+        let mut edges: HashMap<(u32, u32), u32> = HashMap::with_capacity(self.faces.len() * 3 / 2);
+        for f in &self.faces {
+            for &v in f {
+                if let Some(u) = used.get_mut(v as usize) {
+                    *u = true;
+                }
+            }
+            let mut key = *f;
+            key.sort_unstable();
+            if !seen_faces.insert(key) {
+                d.duplicate_faces += 1;
+            }
+            let area2 = match (
+                self.vertices.get(f[0] as usize),
+                self.vertices.get(f[1] as usize),
+                self.vertices.get(f[2] as usize),
+            ) {
+                (Some(a), Some(b), Some(c)) => {
+                    let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+                    let w = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+                    let n = [
+                        u[1] * w[2] - u[2] * w[1],
+                        u[2] * w[0] - u[0] * w[2],
+                        u[0] * w[1] - u[1] * w[0],
+                    ];
+                    n[0] * n[0] + n[1] * n[1] + n[2] * n[2]
+                }
+                _ => 0.0,
+            };
+            if key[0] == key[1] || key[1] == key[2] || area2 == 0.0 {
+                d.zero_area_faces += 1;
+            }
+            for (a, b) in [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])] {
+                *edges.entry((a.min(b), a.max(b))).or_insert(0) += 1;
+            }
+        }
+        d.unreferenced_vertices = used.iter().filter(|u| !**u).count();
+        for &n in edges.values() {
+            match n {
+                1 => d.boundary_edges += 1,
+                2 => {}
+                _ => d.non_manifold_edges += 1,
+            }
+        }
+        d
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)] // Tests may unwrap (project rule); library code never does.
 mod tests {
@@ -1217,5 +1288,36 @@ mod tests {
                 prop_assert!(len == 0.0 || (len - 1.0).abs() < 1e-5, "{:?}", n);
             }
         }
+    }
+
+    #[test]
+    fn defects_are_counted() {
+        let mut m = Mesh {
+            vertices: vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [0.0, 0.0, 1.0],
+                [5.0, 5.0, 5.0],
+            ],
+            normals: None,
+            colors: None,
+            faces: vec![[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]],
+        };
+        assert_eq!(
+            m.defects(),
+            MeshDefects {
+                unreferenced_vertices: 1,
+                ..Default::default()
+            }
+        );
+        m.faces.push([1, 0, 2]); // duplicate, flipped: its edges are now used three times
+        m.faces.push([0, 0, 1]); // zero area
+        let d = m.defects();
+        assert_eq!(d.duplicate_faces, 1);
+        assert_eq!(d.zero_area_faces, 1);
+        assert_eq!(d.non_manifold_edges, 3);
+        m.faces = vec![[0, 1, 2]];
+        assert_eq!(m.defects().boundary_edges, 3);
     }
 }

@@ -64,6 +64,17 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             mesh.faces.len()
         );
     }
+    let defects = mesh.defects();
+    if defects != colmap_io::MeshDefects::default() {
+        tracing::info!(
+            "mesh defects (tolerated): {} zero-area faces, {} duplicate faces, {} unreferenced vertices, {} boundary edges, {} non-manifold edges",
+            defects.zero_area_faces,
+            defects.duplicate_faces,
+            defects.unreferenced_vertices,
+            defects.boundary_edges,
+            defects.non_manifold_edges
+        );
+    }
     if rec.images.is_empty() {
         bail!("{}: the model has no images", ws.sparse_dir.display());
     }
