@@ -12,6 +12,9 @@ pub mod database;
 pub mod error;
 pub mod image_file;
 pub mod mesh;
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests may unwrap
+mod mutation;
 pub mod pose;
 pub mod sparse;
 pub mod srgb;

@@ -7,13 +7,13 @@
 //! `scene/reconstruction_io_binary.cc` and `scene/reconstruction_io_text.cc` (3.8: `base/reconstruction.cc`);
 //! a model pycolmap 4.2.1 wrote (rigs, frames, OPENCV cameras) came back byte-identical in both forms.
 
-mod binary;
+pub(crate) mod binary;
 mod rig;
-mod text;
+pub(crate) mod text;
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)] // tests may unwrap
-mod tests;
+pub(crate) mod tests;
 
 use std::path::Path;
 

@@ -28,7 +28,7 @@ fn camera_sensor(id: u32) -> SensorId {
 
 /// A model with every kind of record and awkward numbers (values with no short decimal form, tiny and
 /// huge exponents, negative zero, unnormalised quaternions).
-fn sample() -> Reconstruction {
+pub(crate) fn sample() -> Reconstruction {
     let cam = |camera_id, model: CameraModel, width, height| {
         let params = (0..model.num_params())
             .map(|i| 100.0 / (i as f64 + 3.0) - 7.0 * i as f64)
