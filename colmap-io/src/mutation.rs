@@ -415,6 +415,7 @@ fn run_file(
     valid: Vec<u8>,
     family: Family,
     name: &str,
+    fixup: impl Fn(&mut Vec<u8>, &Case),
     parse: impl Fn(&Path) -> Outcome,
 ) {
     let dir = TempDir::new().unwrap();
@@ -428,7 +429,8 @@ fn run_file(
         format,
         cases,
         |c| {
-            let (d, what) = mutate(&valid, family, c);
+            let (mut d, what) = mutate(&valid, family, c);
+            fixup(&mut d, c);
             std::fs::write(&path, d).unwrap();
             (path.clone(), what)
         },
@@ -778,6 +780,57 @@ fn image_bytes(name: &str, write: impl Fn(&Path)) -> Vec<u8> {
     std::fs::read(path).unwrap()
 }
 
+/// CRC-32 (ISO 3309, as PNG uses) of `bytes`.
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in bytes {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0xEDB8_8320
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    !crc
+}
+
+/// Recomputes the CRC of every whole chunk after the signature (where the damaged lengths still allow it).
+fn fix_png_crcs(d: &mut [u8]) {
+    let mut at = 8;
+    while at + 12 <= d.len() {
+        let len = u32::from_be_bytes([d[at], d[at + 1], d[at + 2], d[at + 3]]) as usize;
+        let Some(end) = (at + 8).checked_add(len).filter(|&e| e + 4 <= d.len()) else {
+            return;
+        };
+        let crc = crc32(&d[at + 4..end]).to_be_bytes();
+        d[end..end + 4].copy_from_slice(&crc);
+        at = end + 4;
+    }
+}
+
+fn write_uncompressed_exr(path: &Path) {
+    use exr::prelude::{f16, Encoding as ExrEncoding, Image, SpecificChannels, WritableImage};
+    let img = gradient(7, 5);
+    Image::from_encoded_channels(
+        (7, 5),
+        ExrEncoding::UNCOMPRESSED,
+        SpecificChannels::rgba(|exr::prelude::Vec2(x, y): exr::prelude::Vec2<usize>| {
+            let [r, g, b] = img.get(x as u32, y as u32);
+            (
+                f16::from_f32(r),
+                f16::from_f32(g),
+                f16::from_f32(b),
+                f16::ONE,
+            )
+        }),
+    )
+    .write()
+    .to_file(path)
+    .unwrap();
+}
+
 /// An accepted image must have a plausible size and one RGB triple per pixel.
 fn image_outcome(path: &Path) -> Outcome {
     let Ok((img, _info)) = read_image(path, Encoding::Srgb) else {
@@ -918,6 +971,9 @@ fn hostile_int(v: u64, old: i64) -> i64 {
 /// set to a hostile value, two INTEGER columns swapped, or a BLOB swapped with another row's.
 fn damage_database(path: &Path, t: &DbTable, c: &Case) -> String {
     let conn = Connection::open(path).unwrap();
+    // No journal and no fsync: the file is rewritten from the template before every case.
+    conn.execute_batch("PRAGMA journal_mode = OFF; PRAGMA synchronous = OFF;")
+        .unwrap();
     let count: i64 = conn
         .query_row(&format!("SELECT COUNT(*) FROM {}", t.table), [], |r| {
             r.get(0)
@@ -1082,6 +1138,7 @@ fn format_by_name(name: &str, cases: u32) {
             ply_ascii(),
             Family::Text,
             "m.ply",
+            |_, _| {},
             ply_outcome,
         ),
         "ply_le" => run_file(
@@ -1090,6 +1147,7 @@ fn format_by_name(name: &str, cases: u32) {
             ply_little_endian(),
             Family::Mixed,
             "m.ply",
+            |_, _| {},
             ply_outcome,
         ),
         "ply_be" => run_file(
@@ -1098,6 +1156,7 @@ fn format_by_name(name: &str, cases: u32) {
             ply_big_endian(),
             Family::Mixed,
             "m.ply",
+            |_, _| {},
             ply_outcome,
         ),
         "png" => {
@@ -1108,11 +1167,47 @@ fn format_by_name(name: &str, cases: u32) {
                 encoding: Encoding::Srgb,
             };
             let valid = image_bytes("v.png", |p| write_image(p, &gradient(7, 5), &info).unwrap());
-            run_file("PNG", cases, valid, Family::Binary, "m.png", image_outcome)
+            run_file(
+                "PNG",
+                cases,
+                valid,
+                Family::Binary,
+                "m.png",
+                // Three cases in four get their chunk CRCs recomputed, so the damage reaches the decoder
+                // instead of stopping at the checksum.
+                |d, c| {
+                    if c.value % 4 != 0 {
+                        fix_png_crcs(d)
+                    }
+                },
+                image_outcome,
+            )
         }
         "exr" => {
             let valid = image_bytes("v.exr", |p| write_exr(p, &gradient(7, 5)).unwrap());
-            run_file("EXR", cases, valid, Family::Binary, "m.exr", image_outcome)
+            run_file(
+                "EXR",
+                cases,
+                valid,
+                Family::Binary,
+                "m.exr",
+                |_, _| {},
+                image_outcome,
+            )
+        }
+        "exr_raw" => {
+            // Uncompressed half-float RGBA: the damage reaches the header and pixel parsing, not a
+            // decompressor's checks.
+            let valid = image_bytes("v.exr", write_uncompressed_exr);
+            run_file(
+                "EXR uncompressed half RGBA",
+                cases,
+                valid,
+                Family::Binary,
+                "m.exr",
+                |_, _| {},
+                image_outcome,
+            )
         }
         table => database(
             match table {
@@ -1163,6 +1258,7 @@ formats! {
     db_cameras, soak_db_cameras => "db_cameras";
     png_file, soak_png_file => "png";
     exr_file, soak_exr_file => "exr";
+    exr_uncompressed_file, soak_exr_uncompressed_file => "exr_raw";
 }
 
 #[test]
