@@ -1117,22 +1117,5 @@ mod tests {
             write_image(&path, &img, &got).unwrap();
             prop_assert_eq!(image::open(&path).unwrap().into_rgb8().into_raw(), raw);
         }
-
-        /// Flipped bytes in a PNG never panic the reader.
-        #[test]
-        fn corrupt_png_never_panics(flips in prop::collection::vec((any::<prop::sample::Index>(), 1u8..), 1..6)) {
-            let dir = tempfile::tempdir().unwrap();
-            let path = dir.path().join("f.png");
-            write_image(&path, &gradient(9, 5), &info(FileFormat::Png, 16, 3)).unwrap();
-            let mut bytes = std::fs::read(&path).unwrap();
-            for (at, x) in flips {
-                let i = at.index(bytes.len());
-                bytes[i] ^= x;
-            }
-            std::fs::write(&path, &bytes).unwrap();
-            if let Ok((img, _)) = read_image(&path, Encoding::Srgb) {
-                prop_assert_eq!(img.data.len(), 3 * img.pixel_count());
-            }
-        }
     }
 }

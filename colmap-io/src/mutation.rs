@@ -262,8 +262,28 @@ fn mutate_text(data: &[u8], c: &Case) -> (Vec<u8>, String) {
     }
 }
 
-/// The mutation `c` picks for a format of `family`.
+/// The mutation `c` picks for a format of `family`; one case in four stacks a second and a third mutation
+/// (drawn from the same numbers, rotated) on the first.
 fn mutate(data: &[u8], family: Family, c: &Case) -> (Vec<u8>, String) {
+    let (mut d, mut what) = mutate_once(data, family, c);
+    if c.value % 4 == 3 {
+        for round in 1..3u32 {
+            let next = Case {
+                kind: c.kind.rotate_left(3 * round),
+                a: c.b.rotate_left(7 * round),
+                b: c.a.rotate_right(5 * round),
+                value: c.value.rotate_left(11 * round),
+            };
+            let (e, w) = mutate_once(&d, family, &next);
+            d = e;
+            what = format!("{what}, then {w}");
+        }
+    }
+    (d, what)
+}
+
+/// One mutation of a format of `family`.
+fn mutate_once(data: &[u8], family: Family, c: &Case) -> (Vec<u8>, String) {
     let text_share = match family {
         Family::Binary => false,
         Family::Text => c.kind % 13 >= 8,
