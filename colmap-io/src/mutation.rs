@@ -10,7 +10,8 @@
 //!
 //! The default suite runs [`DEFAULT_CASES`] cases per format; `cargo test -p colmap-io mutation -- --ignored
 //! --nocapture` runs [`SOAK_CASES`] per format and prints the Ok/Err counts and the slowest case. The seed is
-//! fixed, so a failure (shrunk by proptest to a small case) is reproducible and the printed figures are stable.
+//! fixed, so a failure (shrunk by proptest to a small case) is reproducible and the printed figures are stable;
+//! `HLR_MUTATION_SEED=<n>` draws other cases.
 
 use std::cell::RefCell;
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -337,6 +338,21 @@ impl Drop for Watchdog {
     }
 }
 
+/// The fixed seed, or `HLR_MUTATION_SEED` (any number) to explore other cases.
+fn rng() -> TestRng {
+    match std::env::var("HLR_MUTATION_SEED")
+        .ok()
+        .and_then(|s| s.parse::<u64>().ok())
+    {
+        Some(seed) => {
+            let mut bytes = [0u8; 32];
+            bytes[..8].copy_from_slice(&seed.to_le_bytes());
+            TestRng::from_seed(RngAlgorithm::ChaCha, &bytes)
+        }
+        None => TestRng::deterministic_rng(RngAlgorithm::ChaCha),
+    }
+}
+
 /// What a soak run reports per format.
 #[derive(Default)]
 struct Tally {
@@ -360,8 +376,7 @@ fn run<S>(
         failure_persistence: None,
         ..Config::default()
     };
-    let mut runner =
-        TestRunner::new_with_rng(config, TestRng::deterministic_rng(RngAlgorithm::ChaCha));
+    let mut runner = TestRunner::new_with_rng(config, rng());
     let result = runner.run(&case_strategy(), |c| {
         let (input, what) = prepare(&c);
         watchdog.enter(&what);

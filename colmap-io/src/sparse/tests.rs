@@ -385,6 +385,19 @@ fn unwritable_models_are_refused_with_the_file_named() {
     );
 }
 
+/// Found by the mutation soak: the reader accepted a name with a `\r` inside that the writer then refused.
+#[test]
+fn a_carriage_return_inside_a_name_round_trips_through_text() {
+    let mut rec = sample();
+    rec.images[0].name = "s\rq_a/left/0001.jpg".into();
+    let p = Path::new("images.txt");
+    let text = images_to_text(p, &rec, TextDialect::Current).unwrap();
+    let back = images_from_text(p, text.as_bytes()).unwrap();
+    assert_eq!(back, rec.images);
+    rec.images[0].name = "trailing\r".into();
+    assert!(images_to_text(p, &rec, TextDialect::Current).is_err());
+}
+
 #[test]
 fn missing_model_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();

@@ -555,8 +555,9 @@ pub(crate) fn cameras_to_text(cameras: &[Camera]) -> String {
     out
 }
 
-/// Encodes `images.txt`; a name that the two-line layout cannot carry (empty, with a line break, or with
-/// leading/trailing whitespace) is an error.
+/// Encodes `images.txt`; a name that the two-line layout cannot carry (empty, with a `\n`, or with
+/// leading/trailing whitespace) is an error. A `\r` inside a name is carried: COLMAP's `std::getline` and
+/// [`images_from_text`] split lines at `\n` only, so such a name (which the reader accepts) reads back as is.
 pub(crate) fn images_to_text(
     path: &Path,
     rec: &Reconstruction,
@@ -573,7 +574,7 @@ pub(crate) fn images_to_text(
         g17(mean(rec.num_observations(), rec.images.len()))
     );
     for im in &rec.images {
-        if im.name.is_empty() || im.name.contains(['\n', '\r']) || im.name.trim() != im.name {
+        if im.name.is_empty() || im.name.contains('\n') || im.name.trim() != im.name {
             return Err(Error::format(
                 path,
                 format!("image {}: name {:?} cannot be stored in text (empty, line break, or edge spaces)", im.image_id, im.name),
