@@ -121,7 +121,7 @@ fn mutate_bytes(data: &[u8], c: &Case) -> (Vec<u8>, String) {
         k @ (3 | 4) => {
             // Kind 3: the first count of the file (sparse binaries start with one).
             let off = if k == 3 { 0 } else { at };
-            let width = if c.b % 2 == 0 { 8 } else { 4 };
+            let width = if c.b.is_multiple_of(2) { 8 } else { 4 };
             let v = huge(c.value);
             let bytes = v.to_le_bytes();
             for (j, x) in d.iter_mut().skip(off).take(width).enumerate() {
@@ -1060,7 +1060,7 @@ fn damage_database(path: &Path, t: &DbTable, c: &Case) -> String {
             set(col, rowid, &Value::Integer(v));
             format!("{}.{col} row {rowid}: {old} := {v}", t.table)
         }
-        _ if c.value % 2 == 0 => {
+        _ if c.value.is_multiple_of(2) => {
             let x = t.ints[c.b % t.ints.len()];
             let y = t.ints[(c.b / 5) % t.ints.len()];
             let (vx, vy) = (get(x, rowid), get(y, rowid));
