@@ -1,11 +1,7 @@
-//! Round trips through both encodings and mutation tests of every parser, on a model built here.
+//! Round trips through both encodings, on a model built here (its mutation tests are in `crate::mutation`).
 
 use std::f64::consts::FRAC_1_SQRT_2;
 use std::path::Path;
-use std::time::{Duration, Instant};
-
-use proptest::prelude::*;
-use proptest::test_runner::{Config, TestRunner};
 
 use super::binary::*;
 use super::text::*;
@@ -28,7 +24,7 @@ fn camera_sensor(id: u32) -> SensorId {
 
 /// A model with every kind of record and awkward numbers (values with no short decimal form, tiny and
 /// huge exponents, negative zero, unnormalised quaternions).
-fn sample() -> Reconstruction {
+pub(crate) fn sample() -> Reconstruction {
     let cam = |camera_id, model: CameraModel, width, height| {
         let params = (0..model.num_params())
             .map(|i| 100.0 / (i as f64 + 3.0) - 7.0 * i as f64)
@@ -389,6 +385,19 @@ fn unwritable_models_are_refused_with_the_file_named() {
     );
 }
 
+/// Found by the mutation soak: the reader accepted a name with a `\r` inside that the writer then refused.
+#[test]
+fn a_carriage_return_inside_a_name_round_trips_through_text() {
+    let mut rec = sample();
+    rec.images[0].name = "s\rq_a/left/0001.jpg".into();
+    let p = Path::new("images.txt");
+    let text = images_to_text(p, &rec, TextDialect::Current).unwrap();
+    let back = images_from_text(p, text.as_bytes()).unwrap();
+    assert_eq!(back, rec.images);
+    rec.images[0].name = "trailing\r".into();
+    assert!(images_to_text(p, &rec, TextDialect::Current).is_err());
+}
+
 #[test]
 fn missing_model_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
@@ -399,156 +408,4 @@ fn missing_model_is_a_clear_error() {
     assert_eq!(detect_format(dir.path()), None);
 }
 
-type Parser = fn(&Path, &[u8]) -> bool;
-
-/// Every parser with a valid file for it (the sample model), as `(file name, bytes, parse → ok?)`.
-fn valid_files() -> Vec<(&'static str, Vec<u8>, Parser)> {
-    let rec = sample();
-    let rigs = rec.rigs.clone().unwrap();
-    let frames = rec.frames.clone().unwrap();
-    let p = Path::new("x");
-    vec![
-        ("cameras.bin", cameras_to_bytes(&rec.cameras), |p, b| {
-            cameras_from_bytes(p, b).is_ok()
-        }),
-        (
-            "images.bin",
-            images_to_bytes(p, &rec.images).unwrap(),
-            |p, b| images_from_bytes(p, b).is_ok(),
-        ),
-        ("points3D.bin", points3d_to_bytes(&rec.points3d), |p, b| {
-            points3d_from_bytes(p, b).is_ok()
-        }),
-        ("rigs.bin", rigs_to_bytes(p, &rigs).unwrap(), |p, b| {
-            rigs_from_bytes(p, b).is_ok()
-        }),
-        (
-            "frames.bin",
-            frames_to_bytes(p, &frames).unwrap(),
-            |p, b| frames_from_bytes(p, b).is_ok(),
-        ),
-        (
-            "cameras.txt",
-            cameras_to_text(&rec.cameras).into_bytes(),
-            |p, b| cameras_from_text(p, b).is_ok(),
-        ),
-        (
-            "images.txt",
-            images_to_text(p, &rec, TextDialect::Current)
-                .unwrap()
-                .into_bytes(),
-            |p, b| images_from_text(p, b).is_ok(),
-        ),
-        (
-            "points3D.txt",
-            points3d_to_text(&rec).into_bytes(),
-            |p, b| points3d_from_text(p, b).is_ok(),
-        ),
-        ("rigs.txt", rigs_to_text(&rigs).into_bytes(), |p, b| {
-            rigs_from_text(p, b).is_ok()
-        }),
-        (
-            "frames.txt",
-            frames_to_text(&frames).into_bytes(),
-            |p, b| frames_from_text(p, b).is_ok(),
-        ),
-    ]
-}
-
-/// Damage `data`: truncate, flip a bit, overwrite 8 bytes with a huge u64 (a count, where it lands on
-/// one; always the header count for kind 3), or, in text, put a huge number in place of a field.
-fn mutate(data: &[u8], text: bool, kind: u8, at: usize, value: u64) -> Vec<u8> {
-    let mut d = data.to_vec();
-    let n = d.len().max(1);
-    match kind % 4 {
-        0 => {
-            d.truncate(at % n);
-            d
-        }
-        1 => {
-            if let Some(b) = d.get_mut(at % n) {
-                *b ^= 1 << (value % 8);
-            }
-            d
-        }
-        2 if text => {
-            let mut spans = Vec::new();
-            let mut open = None;
-            for (i, c) in d.iter().enumerate() {
-                match (c.is_ascii_whitespace(), open) {
-                    (true, Some(s)) => {
-                        spans.push(s..i);
-                        open = None;
-                    }
-                    (false, None) => open = Some(i),
-                    _ => {}
-                }
-            }
-            if let Some(s) = open {
-                spans.push(s..d.len());
-            }
-            if spans.is_empty() {
-                return d;
-            }
-            let span = spans[at % spans.len()].clone();
-            let huge = if value.is_multiple_of(2) {
-                (value | 1 << 40).to_string()
-            } else {
-                "99999999999999999999999".into()
-            };
-            d.splice(span, huge.into_bytes());
-            d
-        }
-        k => {
-            let off = if k == 3 { 0 } else { at % n };
-            let huge = (value | 1 << 40).to_le_bytes();
-            for (j, b) in huge.iter().enumerate() {
-                if let Some(x) = d.get_mut(off + j) {
-                    *x = *b;
-                }
-            }
-            d
-        }
-    }
-}
-
-fn run_mutations(cases: u32) {
-    for (name, data, parse) in valid_files() {
-        assert!(
-            parse(Path::new(name), &data),
-            "{name}: the unmutated file must parse"
-        );
-        let text = name.ends_with(".txt");
-        let mut runner = TestRunner::new(Config {
-            cases,
-            failure_persistence: None,
-            ..Config::default()
-        });
-        runner
-            .run(
-                &(any::<u8>(), any::<usize>(), any::<u64>()),
-                |(kind, at, value)| {
-                    let bad = mutate(&data, text, kind, at, value);
-                    let start = Instant::now();
-                    let _ = parse(Path::new(name), &bad);
-                    prop_assert!(
-                        start.elapsed() < Duration::from_secs(1),
-                        "{name}: slow on mutation {kind} {at} {value}"
-                    );
-                    Ok(())
-                },
-            )
-            .unwrap_or_else(|e| panic!("{name}: {e}"));
-    }
-}
-
-#[test]
-fn mutated_files_never_panic_and_fail_fast() {
-    run_mutations(256);
-}
-
-#[test]
-#[ignore = "soak: 10,000 mutations per file kind"]
-fn mutated_files_soak() {
-    run_mutations(10_000);
-}
+// Mutation tests of these parsers (truncations, bit flips, huge counts, field swaps) are in `crate::mutation`.
