@@ -251,6 +251,8 @@ pub struct ViewSeparation {
     pub highlight_free: Vec<f32>,
     /// The rendered diffuse `D_j` (linear RGB) at every covered pixel, 0 elsewhere.
     pub diffuse: Vec<f32>,
+    /// Per pixel, whether the mesh covers it (usable or saturated): the pixels the separation decided.
+    pub on_mesh: Vec<bool>,
     /// Pixels that see the mesh.
     pub covered: usize,
     /// Pixels in Ω_j (covered, not saturated).
@@ -781,13 +783,15 @@ fn view_output(
     let mut specular = vec![0.0f32; pixels];
     let mut highlight_free = image.data.to_vec();
     let mut diffuse_image = vec![0.0f32; 3 * pixels];
+    let mut on_mesh = vec![false; pixels];
     if width > 0 {
         specular
             .par_chunks_mut(width)
             .zip(highlight_free.par_chunks_mut(3 * width))
             .zip(diffuse_image.par_chunks_mut(3 * width))
+            .zip(on_mesh.par_chunks_mut(width))
             .enumerate()
-            .for_each(|(row, ((spec, free), diff))| {
+            .for_each(|(row, (((spec, free), diff), seen))| {
                 let lo = (row * width) as u32;
                 let hi = lo + width as u32;
                 let range = |pix: &[u32]| {
@@ -799,6 +803,7 @@ fn view_output(
                     let d = render3_at(view.vertex_ids(s), view.bary[s], diffuse);
                     let gs = g[s];
                     spec[x] = gs;
+                    seen[x] = true;
                     for c in 0..3 {
                         let i = f64::from(view.rgb[s][c]);
                         free[3 * x + c] = (i - f64::from(gs) * chroma[c]).max(0.0) as f32;
@@ -809,6 +814,7 @@ fn view_output(
                 for s in range(&sat.pixel) {
                     let x = (sat.pixel[s] - lo) as usize;
                     let d = render3_at(sat.vertices[s], sat.bary[s], diffuse);
+                    seen[x] = true;
                     for c in 0..3 {
                         free[3 * x + c] = d[c].max(0.0) as f32;
                         diff[3 * x + c] = d[c] as f32;
@@ -822,6 +828,7 @@ fn view_output(
         specular,
         highlight_free,
         diffuse: diffuse_image,
+        on_mesh,
         covered: view.covered,
         usable: view.len(),
         saturated: view.saturated.pixel.len(),

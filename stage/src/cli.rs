@@ -270,9 +270,77 @@ pub struct RunArgs {
     /// Pixels with a channel at or above this fraction of full scale are left out of the data terms.
     #[arg(long, default_value_t = 0.98)]
     pub saturation: f64,
+    /// `multiview` (the default, needs a mesh) or a single-image method applied to each view alone.
+    #[arg(long, value_enum, default_value_t = MethodArg::Multiview)]
+    pub method: MethodArg,
+    /// Pixels the mesh does not cover: left as they are, or cleaned by a single-image method.
+    #[arg(long, value_enum, default_value_t = OffMeshArg::Passthrough)]
+    pub off_mesh: OffMeshArg,
+    /// The illuminant for single-image methods: `estimate` (inverse-intensity chromaticity, one for the
+    /// capture), `multiview` (the multi-view solver's estimate; needs a mesh), or R,G,B.
+    #[arg(
+        long,
+        default_value = "estimate",
+        value_name = "estimate|multiview|R,G,B"
+    )]
+    pub light_chroma: String,
     /// Print the run's report as JSON on stdout.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--method`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MethodArg {
+    /// The multi-view separation (a mesh is needed).
+    Multiview,
+    /// Yang, Wang, Ahuja 2010 (bilateral filtering of the maximum chromaticity).
+    Yang2010,
+    /// Shen and Zheng 2013 (intensity ratio).
+    Shen2013,
+    /// Souza et al. 2018 (intensity ratio with pixel clustering).
+    Souza2018,
+}
+
+/// `--off-mesh`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum OffMeshArg {
+    /// The input, unchanged.
+    Passthrough,
+    /// Yang 2010.
+    Yang2010,
+    /// Shen 2013.
+    Shen2013,
+    /// Souza 2018.
+    Souza2018,
+}
+
+impl MethodArg {
+    /// The single-image method, `None` for the multi-view one.
+    pub fn baseline(self) -> Option<hlr_solver::baseline::Baseline> {
+        hlr_solver::baseline::Baseline::from_name(self.name())
+    }
+    /// The flag's value.
+    pub fn name(self) -> &'static str {
+        match self {
+            MethodArg::Multiview => "multiview",
+            MethodArg::Yang2010 => "yang2010",
+            MethodArg::Shen2013 => "shen2013",
+            MethodArg::Souza2018 => "souza2018",
+        }
+    }
+}
+
+impl OffMeshArg {
+    /// The single-image method, `None` for passthrough.
+    pub fn baseline(self) -> Option<hlr_solver::baseline::Baseline> {
+        match self {
+            OffMeshArg::Passthrough => None,
+            OffMeshArg::Yang2010 => Some(hlr_solver::baseline::Baseline::Yang2010),
+            OffMeshArg::Shen2013 => Some(hlr_solver::baseline::Baseline::Shen2013),
+            OffMeshArg::Souza2018 => Some(hlr_solver::baseline::Baseline::Souza2018),
+        }
+    }
 }
 
 /// `--model`.

@@ -10,6 +10,7 @@ mod inspect;
 mod output;
 mod report;
 mod run;
+mod single_image;
 mod synth;
 
 use anyhow::Result;

@@ -23,6 +23,7 @@ use serde_json::json;
 
 use crate::cli::{InputEncoding, ModelArg, RunArgs};
 use crate::output::AtomicOutput;
+use crate::single_image::{self, LightChroma};
 
 /// One input view, decoded.
 struct LoadedView {
@@ -45,6 +46,122 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     }
     let ws = Workspace::discover(&args.ws.workspace, &args.ws.overrides())?;
     let (rec, format) = read_reconstruction(&ws.sparse_dir)?;
+    let method = args.method.baseline();
+    let light = crate::single_image::light_chroma_from_arg(&args.light_chroma)?;
+    let needs_mesh = method.is_none() || light == LightChroma::Multiview;
+    let mesh = if needs_mesh {
+        Some(load_mesh(&ws, &rec, format, quiet)?)
+    } else {
+        if !quiet {
+            eprintln!(
+                "hlr: {} on {} images from {} (single-image method: no mesh used)",
+                args.method.name(),
+                rec.images.len(),
+                ws.images_dir.display()
+            );
+        }
+        None
+    };
+    if rec.images.is_empty() {
+        bail!("{}: the model has no images", ws.sparse_dir.display());
+    }
+    for im in &rec.images {
+        crate::output::checked_relative(&im.name).with_context(|| {
+            format!(
+                "{}: image {} has an unsafe name",
+                ws.sparse_dir.display(),
+                im.image_id
+            )
+        })?;
+    }
+    let encoding = match args.input_encoding {
+        InputEncoding::Srgb => Encoding::Srgb,
+        InputEncoding::Linear => Encoding::Linear,
+    };
+
+    let t_read = Instant::now();
+    let views = load_views(&ws, &rec, encoding, quiet)?;
+    let read_s = t_read.elapsed().as_secs_f64();
+
+    let images: Vec<ImageRef<'_>> = views
+        .iter()
+        .map(|v| ImageRef {
+            width: v.rgb.width,
+            height: v.rgb.height,
+            data: &v.rgb.data,
+        })
+        .collect();
+    let settings = settings_from_args(args, encoding, &views);
+    let t_solve = Instant::now();
+    let multiview = |mesh: &Mesh| separate_multiview(&ws, &rec, &views, mesh, &settings, quiet);
+    let mut sep = match (method, light, mesh.as_ref()) {
+        (None, _, Some(mesh)) => multiview(mesh)?,
+        (Some(b), LightChroma::Multiview, Some(mesh)) => {
+            let chroma = multiview(mesh)?.chroma;
+            single_image::separation_from_single_image(b, &images, chroma)?
+        }
+        (Some(b), LightChroma::Given(c), _) => {
+            single_image::separation_from_single_image(b, &images, c)?
+        }
+        (Some(b), _, _) => {
+            let c = single_image::capture_illuminant_iic(&images)?;
+            single_image::separation_from_single_image(b, &images, c)?
+        }
+        (None, _, None) => bail!("the multi-view method needs a mesh"),
+    };
+    if let (None, Some(off)) = (method, args.off_mesh.baseline()) {
+        single_image::fill_off_mesh(&mut sep, off, &images)?;
+    }
+    let solve_s = t_solve.elapsed().as_secs_f64();
+
+    let t_write = Instant::now();
+    let out = AtomicOutput::begin(&args.out, args.overwrite)?;
+    write_workspace(&out, &ws, &rec, &views, &sep, mesh.as_ref())?;
+    let write_s = t_write.elapsed().as_secs_f64();
+    let total_s = t_start.elapsed().as_secs_f64();
+    let report = report_json(
+        args,
+        &ws,
+        &rec,
+        &views,
+        &sep,
+        &settings,
+        [read_s, solve_s, write_s, total_s],
+    );
+    std::fs::write(
+        out.file("hlr/report.json")?,
+        serde_json::to_string_pretty(&report)?,
+    )
+    .context("writing report.json")?;
+    std::fs::write(
+        out.file("hlr/lighting.json")?,
+        serde_json::to_string_pretty(&lighting_json(&sep))?,
+    )
+    .context("writing lighting.json")?;
+    // The page to look at the run; a failure costs only the page (`hlr report O` rebuilds it), not the run.
+    if let Err(e) = crate::report::write_report(out.root(), None) {
+        tracing::warn!("writing the report page failed (rebuild it with `hlr report`): {e:#}");
+    }
+    let final_dir = out.commit()?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else if !quiet {
+        print!(
+            "{}",
+            summary_from(&sep, &final_dir, [read_s, solve_s, write_s, total_s])
+        );
+    }
+    Ok(())
+}
+
+/// Reads the mesh the workspace names (an error naming the COLMAP command that makes one when there is none),
+/// says in one line what the run uses, and logs the mesh's tolerated defects.
+fn load_mesh(
+    ws: &Workspace,
+    rec: &Reconstruction,
+    format: colmap_io::SparseFormat,
+    quiet: bool,
+) -> Result<Mesh> {
     let mesh_path = ws.mesh.clone().ok_or_else(|| ws.missing_mesh_error())?;
     let mesh = read_ply(&mesh_path)?;
     if !quiet {
@@ -75,27 +192,18 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             defects.non_manifold_edges
         );
     }
-    if rec.images.is_empty() {
-        bail!("{}: the model has no images", ws.sparse_dir.display());
-    }
-    for im in &rec.images {
-        crate::output::checked_relative(&im.name).with_context(|| {
-            format!(
-                "{}: image {} has an unsafe name",
-                ws.sparse_dir.display(),
-                im.image_id
-            )
-        })?;
-    }
-    let encoding = match args.input_encoding {
-        InputEncoding::Srgb => Encoding::Srgb,
-        InputEncoding::Linear => Encoding::Linear,
-    };
+    Ok(mesh)
+}
 
-    let t_read = Instant::now();
-    let views = load_views(&ws, &rec, encoding, quiet)?;
-    let read_s = t_read.elapsed().as_secs_f64();
-
+/// The multi-view separation of every view (the paper's method or the robust variant, per `settings`).
+fn separate_multiview(
+    ws: &Workspace,
+    rec: &Reconstruction,
+    views: &[LoadedView],
+    mesh: &Mesh,
+    settings: &Settings,
+    quiet: bool,
+) -> Result<Separation> {
     let colors: Option<Vec<[f32; 3]>> = mesh.colors.as_ref().map(|c| {
         c.iter()
             .map(|c| c.map(colmap_io::srgb::linear_from_srgb8))
@@ -139,8 +247,6 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             })
             .collect(),
     };
-    let settings = settings_from_args(args, encoding, &views);
-    let t_solve = Instant::now();
     let bar = progress_bar(
         quiet,
         settings.max_iters as u64
@@ -151,7 +257,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             },
     );
     let mut last_model = None;
-    let sep = separate_with_progress(&input, &settings, &mut |model, it, terms| {
+    let sep = separate_with_progress(&input, settings, &mut |model, it, terms| {
         if last_model != Some(model) {
             last_model = Some(model);
             bar.set_message(format!("stage {}", model_name(model)));
@@ -167,7 +273,6 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     })
     .with_context(|| format!("separating the views of {}", ws.root.display()))?;
     bar.finish_and_clear();
-    let solve_s = t_solve.elapsed().as_secs_f64();
     for (v, vs) in views.iter().zip(&sep.views) {
         if vs.covered == 0 {
             tracing::warn!(
@@ -177,44 +282,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
         }
     }
 
-    let t_write = Instant::now();
-    let out = AtomicOutput::begin(&args.out, args.overwrite)?;
-    write_workspace(&out, &ws, &rec, &views, &sep, &mesh)?;
-    let write_s = t_write.elapsed().as_secs_f64();
-    let total_s = t_start.elapsed().as_secs_f64();
-    let report = report_json(
-        args,
-        &ws,
-        &rec,
-        &views,
-        &sep,
-        &settings,
-        [read_s, solve_s, write_s, total_s],
-    );
-    std::fs::write(
-        out.file("hlr/report.json")?,
-        serde_json::to_string_pretty(&report)?,
-    )
-    .context("writing report.json")?;
-    std::fs::write(
-        out.file("hlr/lighting.json")?,
-        serde_json::to_string_pretty(&lighting_json(&sep))?,
-    )
-    .context("writing lighting.json")?;
-    // The page to look at the run; a failure costs only the page (`hlr report O` rebuilds it), not the run.
-    if let Err(e) = crate::report::write_report(out.root(), None) {
-        tracing::warn!("writing the report page failed (rebuild it with `hlr report`): {e:#}");
-    }
-    let final_dir = out.commit()?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else if !quiet {
-        print!(
-            "{}",
-            summary_from(&sep, &final_dir, [read_s, solve_s, write_s, total_s])
-        );
-    }
-    Ok(())
+    Ok(sep)
 }
 
 fn model_name(m: ReflectionModel) -> &'static str {
@@ -326,7 +394,7 @@ fn write_workspace(
     rec: &Reconstruction,
     views: &[LoadedView],
     sep: &Separation,
-    mesh: &Mesh,
+    mesh: Option<&Mesh>,
 ) -> Result<()> {
     let (images_rel, sparse_rel) = match ws.layout {
         Layout::Sparse => ("images", "sparse/0"),
@@ -361,21 +429,24 @@ fn write_workspace(
     if ws.layout == Layout::Dense {
         copy_stereo_layout(out, ws)?;
     }
-    let albedo_mesh = Mesh {
-        vertices: mesh.vertices.clone(),
-        normals: mesh.normals.clone(),
-        colors: Some(
-            sep.albedo
-                .iter()
-                .map(|a| {
-                    let c = sep.chroma;
-                    [0, 1, 2].map(|i| colmap_io::srgb::srgb8_from_linear((a[i] * c[i]) as f32))
-                })
-                .collect(),
-        ),
-        faces: mesh.faces.clone(),
-    };
-    write_ply(out.file("hlr/albedo.ply")?, &albedo_mesh)?;
+    // The albedo per vertex of the input mesh (a single-image run has neither).
+    if let Some(mesh) = mesh.filter(|m| m.vertices.len() == sep.albedo.len()) {
+        let albedo_mesh = Mesh {
+            vertices: mesh.vertices.clone(),
+            normals: mesh.normals.clone(),
+            colors: Some(
+                sep.albedo
+                    .iter()
+                    .map(|a| {
+                        let c = sep.chroma;
+                        [0, 1, 2].map(|i| colmap_io::srgb::srgb8_from_linear((a[i] * c[i]) as f32))
+                    })
+                    .collect(),
+            ),
+            faces: mesh.faces.clone(),
+        };
+        write_ply(out.file("hlr/albedo.ply")?, &albedo_mesh)?;
+    }
     Ok(())
 }
 
