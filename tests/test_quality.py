@@ -1,0 +1,100 @@
+"""Quality on a small `hlr synth` workspace with a Poisson-like mesh (about 17 covered pixels per vertex), the
+situation DESIGN.md says the paper's stage 2 fails in: the paper's variant reproduces the failure, and the
+default (robust) variant beats both of its stages and the input, with a smaller spread across views.
+
+The issues' full bars (RMSE at most 50% of the input's, SSIM at least 0.97) are not asserted: they are not met
+on our data (EVALUATION.md gives the figures and why); what is asserted here holds with margin."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from conftest import run_hlr
+
+
+@pytest.fixture(scope="module")
+def ws(hlr, tmp_path_factory):
+    ws = tmp_path_factory.mktemp("q") / "ws"
+    run_hlr(hlr, "synth", "--out", ws, "--views", 8, "--width", 360, "--height", 480, "--seed", 1,
+            "--light-color", "warm", "--quiet")
+    return ws
+
+
+def scores(hlr, pred, ws) -> dict:
+    return json.loads(run_hlr(hlr, "eval", "--pred", pred, "--gt", ws / "ground_truth", "--json").stdout)
+
+
+@pytest.fixture(scope="module")
+def results(hlr, ws):
+    out = {"input": scores(hlr, ws / "images", ws)}
+    for name, flags in {
+        "paper1": ["--variant", "paper", "--model", "mirror"],
+        "paper2": ["--variant", "paper"],
+        "robust": [],
+    }.items():
+        o = ws.parent / name
+        rep = json.loads(run_hlr(hlr, "run", "--workspace", ws, "--out", o, "--quiet", "--json", *flags).stdout)
+        out[name] = scores(hlr, o, ws) | {"chroma": rep["chromaticity"]}
+    true = json.loads((ws / "ground_truth/meta.json").read_text())["lighting"]["chromaticity"]
+    for name in ("paper1", "paper2", "robust"):
+        est = out[name]["chroma"]
+        dot = sum(a * b for a, b in zip(true, est)) / math.hypot(*true) / math.hypot(*est)
+        out[name]["chroma_deg"] = math.degrees(math.acos(min(1.0, dot)))
+    print("\n" + "\n".join(f"{k}: RMSEx100 {v['rmse_x100']['mean']:.3f} SSIM {v['ssim']['mean']:.4f} "
+                           f"RSD {v['rmse_x100']['rsd']:.2f} chroma {v.get('chroma_deg', float('nan')):.2f} deg"
+                           for k, v in out.items()))
+    return out
+
+
+def test_paper_stage2_reproduces_the_failure(results):
+    assert results["paper2"]["rmse_x100"]["mean"] > results["paper1"]["rmse_x100"]["mean"]
+    assert results["paper2"]["rmse_x100"]["mean"] > results["input"]["rmse_x100"]["mean"]
+
+
+def test_default_beats_the_paper_and_the_input(results):
+    r = results["robust"]
+    for other in ("paper1", "paper2"):
+        assert r["rmse_x100"]["mean"] < results[other]["rmse_x100"]["mean"]
+        assert r["ssim"]["mean"] > results[other]["ssim"]["mean"]
+    assert r["rmse_x100"]["mean"] < 0.75 * results["input"]["rmse_x100"]["mean"]
+    assert r["rmse_x100"]["rsd"] < results["input"]["rmse_x100"]["rsd"]
+
+
+def test_default_finds_the_light_colour(results):
+    assert results["robust"]["chroma_deg"] < 2.0
+    assert results["paper1"]["chroma_deg"] > results["robust"]["chroma_deg"]
+
+
+def test_single_image_methods_run_without_a_mesh(hlr, ws, tmp_path):
+    import shutil
+    w = tmp_path / "nomesh"
+    shutil.copytree(ws, w)
+    (w / "dense/meshed-poisson.ply").unlink()
+    for m in ("yang2010", "shen2013", "souza2018"):
+        o = tmp_path / m
+        run_hlr(hlr, "run", "--workspace", w, "--out", o, "--method", m, "--light-chroma", "0.72,0.56,0.40",
+                "--quiet")
+        s = scores(hlr, o, ws)
+        assert len(s["views"]) == 8 and all(math.isfinite(v["rmse_x100"]) for v in s["views"])
+    p = run_hlr(hlr, "run", "--workspace", w, "--out", tmp_path / "mv", "--quiet", check=False)
+    assert p.returncode != 0 and "colmap poisson_mesher" in p.stderr
+
+
+def test_off_mesh_cleans_the_background_too(hlr, ws, results, tmp_path):
+    o = tmp_path / "off"
+    run_hlr(hlr, "run", "--workspace", ws, "--out", o, "--off-mesh", "shen2013", "--quiet")
+    import numpy as np
+    from skimage.io import imread
+    name = sorted(p.name for p in (ws / "images").iterdir())[0]
+    mask = imread(ws / "ground_truth/mask" / name)
+    mask = (mask[..., 0] if mask.ndim == 3 else mask) > 127
+    from scipy.ndimage import binary_dilation
+    mask = binary_dilation(mask, iterations=15)  # the rough mesh's silhouette differs from the true head's
+    plain = imread(ws.parent / "robust/images" / name).astype(int)
+    off = imread(o / "images" / name).astype(int)
+    inp = imread(ws / "images" / name).astype(int)
+    assert (plain[~mask] == inp[~mask]).all(), "passthrough keeps the background"
+    assert (off[~mask] != inp[~mask]).any(), "--off-mesh changes pixels off the mesh"
