@@ -83,18 +83,28 @@ def test_single_image_methods_run_without_a_mesh(hlr, ws, tmp_path):
     assert p.returncode != 0 and "colmap poisson_mesher" in p.stderr
 
 
-def test_off_mesh_cleans_the_background_too(hlr, ws, results, tmp_path):
-    o = tmp_path / "off"
-    run_hlr(hlr, "run", "--workspace", ws, "--out", o, "--off-mesh", "shen2013", "--quiet")
+def test_off_mesh_cleans_a_highlight_off_the_mesh(hlr, ws, tmp_path):
+    """A white highlight painted on the backdrop (off the mesh): kept by the default passthrough, removed by
+    --off-mesh shen2013 under the multi-view estimate of the light."""
+    import shutil
     import numpy as np
     from skimage.io import imread
-    name = sorted(p.name for p in (ws / "images").iterdir())[0]
-    mask = imread(ws / "ground_truth/mask" / name)
-    mask = (mask[..., 0] if mask.ndim == 3 else mask) > 127
-    from scipy.ndimage import binary_dilation
-    mask = binary_dilation(mask, iterations=15)  # the rough mesh's silhouette differs from the true head's
-    plain = imread(ws.parent / "robust/images" / name).astype(int)
-    off = imread(o / "images" / name).astype(int)
-    inp = imread(ws / "images" / name).astype(int)
-    assert (plain[~mask] == inp[~mask]).all(), "passthrough keeps the background"
-    assert (off[~mask] != inp[~mask]).any(), "--off-mesh changes pixels off the mesh"
+    from scenes import write_png
+    w = tmp_path / "ws"
+    shutil.copytree(ws, w)
+    yy, xx = np.mgrid[0:480, 0:360]
+    blob = np.exp(-((xx - 30) ** 2 + (yy - 30) ** 2) / (2 * 6.0**2))[..., None]
+    for p in (w / "images").iterdir():
+        img = imread(p).astype(float)
+        write_png(p, np.clip(img + 140 * blob, 0, 255).round())
+    outs = {}
+    for name, flags in {"pass": [], "off": ["--off-mesh", "shen2013"]}.items():
+        run_hlr(hlr, "run", "--workspace", w, "--out", tmp_path / name, "--quiet", "--max-iters", 100, *flags)
+    name = sorted(p.name for p in (w / "images").iterdir())[0]
+    inp = imread(w / "images" / name).astype(int)
+    for k in ("pass", "off"):
+        outs[k] = imread(tmp_path / k / "images" / name).astype(int)
+    region = blob[..., 0] > 0.5
+    assert (outs["pass"][region] == inp[region]).all(), "passthrough keeps pixels off the mesh"
+    removed = (inp[region] - outs["off"][region]).mean()
+    assert removed > 30, f"--off-mesh removed only {removed:.1f} of about 100 levels of highlight"
