@@ -45,7 +45,10 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             .context("setting --threads")?;
     }
     if args.out.exists() && !args.overwrite {
-        bail!("{}: output folder already exists (pass --overwrite to replace it)", args.out.display());
+        bail!(
+            "{}: output folder already exists (pass --overwrite to replace it)",
+            args.out.display()
+        );
     }
     let ws = Workspace::discover(&args.ws.workspace, &args.ws.overrides())?;
     let (rec, format) = read_reconstruction(&ws.sparse_dir)?;

@@ -468,27 +468,12 @@ fn inverted_pose(q: [f64; 4], t: [f64; 3]) -> Option<([f64; 4], [f64; 3])> {
     if n == 0.0 || !n.is_finite() {
         return None;
     }
-    let [w, x, y, z] = q.map(|v| v / n);
-    // Rows of R(q).
-    let r = [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ];
-    let ti = [0, 1, 2].map(|c| -(r[0][c] * t[0] + r[1][c] * t[1] + r[2][c] * t[2]));
-    Some(([w, -x, -y, -z], ti))
+    let inv = crate::pose::Rigid3 {
+        rotation: q,
+        translation: t,
+    }
+    .inverse();
+    Some((inv.rotation, inv.translation))
 }
 
 /// The geometry of the swapped pair (COLMAP's `TwoViewGeometry::Invert`).

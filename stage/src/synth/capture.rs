@@ -226,24 +226,11 @@ mod tests {
     use super::*;
 
     fn matrix_from_quaternion(q: [f64; 4]) -> [[f64; 3]; 3] {
-        let [w, x, y, z] = q;
-        [
-            [
-                1.0 - 2.0 * (y * y + z * z),
-                2.0 * (x * y - w * z),
-                2.0 * (x * z + w * y),
-            ],
-            [
-                2.0 * (x * y + w * z),
-                1.0 - 2.0 * (x * x + z * z),
-                2.0 * (y * z - w * x),
-            ],
-            [
-                2.0 * (x * z - w * y),
-                2.0 * (y * z + w * x),
-                1.0 - 2.0 * (x * x + y * y),
-            ],
-        ]
+        colmap_io::Rigid3 {
+            rotation: q,
+            translation: [0.0; 3],
+        }
+        .rotation_matrix()
     }
 
     #[test]

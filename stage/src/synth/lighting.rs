@@ -12,30 +12,15 @@
 use super::rng::{derive_seed, SplitMix64};
 use super::vec3::{dot, normalize_or};
 
-/// Â_l of the clamped-cosine kernel for bands 0, 1, 2 (Ramamoorthi and Hanrahan 2001).
-pub const SH_BAND_FACTORS: [f64; 3] = [
-    std::f64::consts::PI,
-    2.0 * std::f64::consts::PI / 3.0,
-    std::f64::consts::PI / 4.0,
-];
-
-/// The band `l` of each of the 9 coefficients.
-pub const SH_BAND: [usize; 9] = [0, 1, 1, 1, 2, 2, 2, 2, 2];
+/// Â_l of the clamped-cosine kernel for bands 0, 1, 2 (Ramamoorthi and Hanrahan 2001), and the band of each of the
+/// 9 coefficients: the solver's, so that the synthetic SH environment means what the solver's lighting means.
+pub use hlr_solver::sh::{BAND_OF_INDEX as SH_BAND, CLAMPED_COSINE as SH_BAND_FACTORS};
 
 /// The 9 real SH basis functions of bands 0-2 at unit direction `d` (order in the module doc).
 pub fn sh9(d: [f64; 3]) -> [f64; 9] {
-    let [x, y, z] = d;
-    [
-        0.282_094_791_773_878_1,
-        0.488_602_511_902_919_9 * y,
-        0.488_602_511_902_919_9 * z,
-        0.488_602_511_902_919_9 * x,
-        1.092_548_430_592_079 * x * y,
-        1.092_548_430_592_079 * y * z,
-        0.315_391_565_252_520_05 * (3.0 * z * z - 1.0),
-        1.092_548_430_592_079 * x * z,
-        0.546_274_215_296_039_5 * (x * x - y * y),
-    ]
+    // The same real basis, order and normalisation the solver uses (the synthetic environment is an SH
+    // environment; the renderer's specular lobe, not the lighting, is what differs from the solver's model).
+    hlr_solver::sh::sh_basis(d)
 }
 
 /// Scale `c` to unit length; an error for a negative, non-finite or zero colour.
