@@ -133,6 +133,13 @@ impl CameraModel {
         MODELS[self as usize].1
     }
     /// The model for a COLMAP name (exact, upper case as COLMAP writes it).
+    ///
+    /// ```
+    /// use colmap_io::CameraModel;
+    /// let m = CameraModel::from_name("SIMPLE_RADIAL").unwrap();
+    /// assert_eq!((m.id(), m.param_names()), (2, &["f", "cx", "cy", "k"][..]));
+    /// assert_eq!(CameraModel::from_name("simple_radial"), None);
+    /// ```
     pub fn from_name(name: &str) -> Option<CameraModel> {
         MODELS.iter().find(|m| m.1 == name).map(|m| m.0)
     }

@@ -24,6 +24,12 @@ const LINEAR_THRESHOLD: f32 = 0.003_130_8;
 ///
 /// Values outside 0..=1 follow the curve's own formula (linear segment below zero, power curve above one), so
 /// the function is monotone on the whole real line and never yields NaN for a finite input.
+///
+/// ```
+/// use colmap_io::srgb::{linear_from_srgb, srgb_from_linear};
+/// assert!((linear_from_srgb(0.5) - 0.2140).abs() < 1e-4);
+/// assert!((srgb_from_linear(linear_from_srgb(0.73)) - 0.73).abs() < 1e-6);
+/// ```
 pub fn linear_from_srgb(encoded: f32) -> f32 {
     if encoded <= SRGB_THRESHOLD {
         encoded / 12.92

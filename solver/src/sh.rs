@@ -60,6 +60,14 @@ pub fn radiance(l: &[f64; SH_COUNT], dir: [f64; 3]) -> f64 {
 
 /// Lambertian shading of a surface with unit normal `n`: s(n) = Σ Â_l L_lm Y_lm(n) (paper eq. 7), equal to
 /// ∫ max(0, n·ω) L(ω) dω for a lighting of order ≤ 2.
+///
+/// A constant environment of radiance 1 (L_00 = 1/Y_00) shades every normal by π, the cosine's integral:
+/// ```
+/// use hlr_solver::sh::{sh_basis, shading};
+/// let mut l = [0.0; 9];
+/// l[0] = 1.0 / sh_basis([0.0, 0.0, 1.0])[0];
+/// assert!((shading(&l, [0.6, 0.0, 0.8]) - std::f64::consts::PI).abs() < 1e-12);
+/// ```
 pub fn shading(l: &[f64; SH_COUNT], n: [f64; 3]) -> f64 {
     let y = sh_basis(n);
     let a = shading_factors();

@@ -39,6 +39,13 @@ pub const SENSOR_TYPE_CAMERA: i32 = 0;
 
 /// COLMAP's `pair_id` of two images: `kMaxNumImages · min + max` (`Database::ImagePairToPairId`), so the
 /// pair is unordered. Ids must be below [`MAX_NUM_IMAGES`], as COLMAP's `image_id_check` enforces.
+///
+/// ```
+/// use colmap_io::database::{image_ids_from_pair_id, pair_id_from_image_ids};
+/// assert_eq!(pair_id_from_image_ids(1, 2), 2_147_483_649);
+/// assert_eq!(pair_id_from_image_ids(2, 1), pair_id_from_image_ids(1, 2));
+/// assert_eq!(image_ids_from_pair_id(pair_id_from_image_ids(7, 3)), (3, 7));
+/// ```
 pub fn pair_id_from_image_ids(a: u32, b: u32) -> u64 {
     let (lo, hi) = if a > b { (b, a) } else { (a, b) };
     MAX_NUM_IMAGES * lo as u64 + hi as u64
