@@ -29,7 +29,15 @@ log "colmap: $(command -v colmap) ($(colmap help 2>&1 | head -n1 | sed 's/ --.*/
 PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
   log "creating .venv with $($PY --version)"
-  "$PY" -m venv .venv
+  if ! "$PY" -m venv .venv; then
+    # Debian's own python3 ships venv separately.
+    rm -rf .venv
+    log "python3 -m venv failed: installing python3-venv from Debian"
+    SUDO=""; [ "$(id -u)" != 0 ] && SUDO=sudo
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq python3-venv >/dev/null
+    "$PY" -m venv .venv
+  fi
 fi
 want='pycolmap>=4,<5 pytest numpy scipy scikit-image'
 if ! .venv/bin/python -c 'import pycolmap, pytest, numpy, scipy, skimage; assert int(pycolmap.__version__.split(".")[0]) == 4' 2>/dev/null; then

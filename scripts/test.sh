@@ -2,7 +2,7 @@
 # The README's test command: installs what is missing, builds, runs every test.
 #   cargo test --workspace        (unit, property and integration tests of the Rust crates)
 #   pytest tests/                 (pycolmap- and COLMAP-CLI-driven integration tests)
-# Long soak and full-resolution runs are `#[ignore]`d; run them with `cargo test -- --ignored` or scripts/bench.sh.
+# Long soak runs are `#[ignore]`d; run them with `cargo test --workspace -- --ignored`.
 # Debian's chromium is installed too: tests/test_report.py opens the run's report.html in headless chromium (it is
 # skipped, saying so, where chromium is missing).
 set -euo pipefail
