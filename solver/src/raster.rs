@@ -603,7 +603,6 @@ fn raster_from_screen(frame: &Frame, screen: &[ScreenVertex], faces: &[[u32; 3]]
 mod tests {
     use super::*;
     use proptest::prelude::*;
-    use std::collections::HashMap;
 
     const IDENTITY: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
@@ -697,77 +696,7 @@ mod tests {
         }
     }
 
-    /// A unit icosphere: the icosahedron with every triangle split in four `levels` times.
-    fn icosphere(levels: u32) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
-        let g = (1.0 + 5.0_f64.sqrt()) / 2.0;
-        let mut v: Vec<[f64; 3]> = vec![
-            [-1.0, g, 0.0],
-            [1.0, g, 0.0],
-            [-1.0, -g, 0.0],
-            [1.0, -g, 0.0],
-            [0.0, -1.0, g],
-            [0.0, 1.0, g],
-            [0.0, -1.0, -g],
-            [0.0, 1.0, -g],
-            [g, 0.0, -1.0],
-            [g, 0.0, 1.0],
-            [-g, 0.0, -1.0],
-            [-g, 0.0, 1.0],
-        ];
-        let mut faces: Vec<[u32; 3]> = vec![
-            [0, 11, 5],
-            [0, 5, 1],
-            [0, 1, 7],
-            [0, 7, 10],
-            [0, 10, 11],
-            [1, 5, 9],
-            [5, 11, 4],
-            [11, 10, 2],
-            [10, 7, 6],
-            [7, 1, 8],
-            [3, 9, 4],
-            [3, 4, 2],
-            [3, 2, 6],
-            [3, 6, 8],
-            [3, 8, 9],
-            [4, 9, 5],
-            [2, 4, 11],
-            [6, 2, 10],
-            [8, 6, 7],
-            [9, 8, 1],
-        ];
-        let unit = |p: [f64; 3]| {
-            let n = dot(p, p).sqrt();
-            p.map(|a| a / n)
-        };
-        for p in v.iter_mut() {
-            *p = unit(*p);
-        }
-        for _ in 0..levels {
-            let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
-            let mut next = Vec::with_capacity(faces.len() * 4);
-            for f in &faces {
-                let mut m = [0u32; 3];
-                for k in 0..3 {
-                    let (a, b) = (f[k], f[(k + 1) % 3]);
-                    let key = (a.min(b), a.max(b));
-                    m[k] = *mid.entry(key).or_insert_with(|| {
-                        let (pa, pb) = (v[a as usize], v[b as usize]);
-                        v.push(unit([0, 1, 2].map(|i| pa[i] + pb[i])));
-                        (v.len() - 1) as u32
-                    });
-                }
-                next.push([f[0], m[0], m[2]]);
-                next.push([f[1], m[1], m[0]]);
-                next.push([f[2], m[2], m[1]]);
-                next.push([m[0], m[1], m[2]]);
-            }
-            faces = next;
-        }
-        let v: Vec<[f32; 3]> = v.iter().map(|p| p.map(|a| a as f32)).collect();
-        orient_outwards(&v, &mut faces);
-        (v, faces)
-    }
+    use crate::test_scene::icosphere;
 
     /// The cube [-1, 1]^3 as 12 triangles, outward CCW.
     fn cube() -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
