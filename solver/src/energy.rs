@@ -16,8 +16,7 @@
 use rayon::prelude::*;
 
 use crate::model::{
-    diffuse_from_params, dot9, mirror_intensity_for_view, shading_from_basis,
-    vertex_mirror_direction, widen, ReflectionModel,
+    diffuse_from_params, dot9, shading_from_basis, vertex_mirror_direction, widen, ReflectionModel,
 };
 use crate::reduce::{add_into, scatter_to_vertices, sum_over_chunks, VERTEX_CHUNK};
 use crate::samples::ViewSamples;
@@ -135,6 +134,54 @@ pub struct Scratch {
     grad_d: Vec<[f64; 3]>,
     /// Chunk buffers of the ordered scatter.
     partials: Vec<[f64; 4]>,
+    /// Per view, the SH basis at the mirror direction of every vertex it sees (mirror stage; built on the
+    /// first evaluation: the geometry is fixed during a stage, so eq. 9's directions are too).
+    mirror: Vec<MirrorBasis>,
+}
+
+/// `Y(ω_vj)` for the vertices one view sees (eq. 9), in vertex order, found by the rank of `v` in the
+/// view's seen-bitset.
+#[derive(Debug, Clone, Default)]
+struct MirrorBasis {
+    /// Seen vertices before each 64-bit word of the bitset.
+    rank: Vec<u32>,
+    /// The basis of each seen vertex, in increasing vertex order.
+    basis: Vec<[f64; SH_COUNT]>,
+}
+
+impl MirrorBasis {
+    fn for_view(problem: &Problem, view: &ViewSamples) -> MirrorBasis {
+        let mut rank = Vec::with_capacity(view.seen.len());
+        let mut ids = Vec::new();
+        for (w, &word) in view.seen.iter().enumerate() {
+            rank.push(ids.len() as u32);
+            let mut bits = word;
+            while bits != 0 {
+                let b = bits.trailing_zeros() as usize;
+                ids.push(w * 64 + b);
+                bits &= bits - 1;
+            }
+        }
+        let basis = ids
+            .par_iter()
+            .with_min_len(1024)
+            .map(|&v| {
+                sh_basis(vertex_mirror_direction(
+                    problem.positions[v],
+                    problem.normals[v],
+                    view.centre,
+                ))
+            })
+            .collect();
+        MirrorBasis { rank, basis }
+    }
+
+    /// The basis of vertex `v`, which the view must see.
+    fn get(&self, seen: &[u64], v: usize) -> &[f64; SH_COUNT] {
+        let (w, b) = (v / 64, v % 64);
+        let below = (seen[w] & ((1u64 << b) - 1)).count_ones();
+        &self.basis[(self.rank[w] + below) as usize]
+    }
 }
 
 impl Scratch {
@@ -148,6 +195,7 @@ impl Scratch {
             acc: vec![[0.0; 4]; v],
             grad_d: vec![[0.0; 3]; v],
             partials: Vec::new(),
+            mirror: Vec::new(),
         }
     }
 }
@@ -169,6 +217,13 @@ pub fn energy_and_gradient(
 ) -> EnergyTerms {
     let mirror = model == ReflectionModel::Mirror;
     let vertex_count = problem.vertex_count();
+    if mirror && scratch.mirror.len() != problem.views.len() {
+        scratch.mirror = problem
+            .views
+            .iter()
+            .map(|view| MirrorBasis::for_view(problem, view))
+            .collect();
+    }
     let Scratch {
         shading,
         diffuse,
@@ -176,6 +231,7 @@ pub fn energy_and_gradient(
         acc,
         grad_d,
         partials,
+        mirror: mirror_basis,
     } = scratch;
     diffuse_from_params(
         &problem.normals,
@@ -211,14 +267,16 @@ pub fn energy_and_gradient(
             continue;
         }
         if mirror {
-            mirror_intensity_for_view(
-                &problem.positions,
-                &problem.normals,
-                view,
-                &params.light,
-                &params.k,
-                sigma,
-            );
+            // σ_vj = k_v L(ω_vj) (eq. 8), 0 for the vertices the view does not see.
+            let basis = &mirror_basis[j];
+            let (light, k) = (&params.light, &params.k);
+            sigma.par_iter_mut().enumerate().for_each(|(v, o)| {
+                *o = if view.is_seen(v) {
+                    k[v] * dot9(light, basis.get(&view.seen, v))
+                } else {
+                    0.0
+                };
+            });
         }
         acc.par_iter_mut().for_each(|x| *x = [0.0; 4]);
         let g_in: &[f32] = if mirror { &[] } else { &params.g[j] };
@@ -310,13 +368,8 @@ pub fn energy_and_gradient(
                         }
                         let ds = ac[i][3];
                         if ds != 0.0 && view.is_seen(v) {
-                            let omega = vertex_mirror_direction(
-                                problem.positions[v],
-                                problem.normals[v],
-                                view.centre,
-                            );
-                            let y = sh_basis(omega);
-                            gk[i] += ds * dot9(light, &y);
+                            let y = mirror_basis[j].get(&view.seen, v);
+                            gk[i] += ds * dot9(light, y);
                             for m in 0..SH_COUNT {
                                 dl[m] += ds * k[v] * y[m];
                             }

@@ -29,7 +29,7 @@ use crate::reduce::scatter_to_vertices;
 use crate::robust::{
     chroma_from_cross_view, chroma_from_residuals, robust_separation, RobustSettings,
 };
-use crate::samples::{view_samples_from_raster, ImageRef, ViewSamples};
+use crate::samples::{subsampled, view_samples_from_raster, ImageRef, ViewSamples};
 use crate::sh::{sh_basis, SH_COUNT};
 use crate::subdivide::{levels_for_pixels_per_vertex, subdivided};
 
@@ -108,6 +108,11 @@ pub struct Settings {
     pub diffuse_resolution: DiffuseResolution,
     /// The robust variant's settings (the L1 prior weight μ among them).
     pub robust: RobustSettings,
+    /// The robust variant fits stage 1 on the pixels of a `stage1_grid`-pixel grid (one in `stage1_grid²`;
+    /// 1: all). There stage 1 only gives the SH light (for the albedo and `lighting.json`), the stage-2
+    /// diffuse and specular come from the robust stage on every pixel, so the subset changes no output
+    /// image while making stage 1 `stage1_grid²` times cheaper. The paper variant always uses every pixel.
+    pub stage1_grid: u32,
     /// `λ_NN` (paper: 10).
     pub lambda_nn: f64,
     /// `λ_OSP` (paper: 1).
@@ -143,6 +148,7 @@ impl Default for Settings {
             variant: Variant::Robust,
             diffuse_resolution: DiffuseResolution::Auto,
             robust: RobustSettings::default(),
+            stage1_grid: 2,
             lambda_nn: 10.0,
             lambda_osp: 1.0,
             no_nn: false,
@@ -305,8 +311,26 @@ pub fn separate_with_progress(
     on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
 ) -> Result<Separation, SolverError> {
     settings.validate()?;
-    let problem = problem_from_input(input, settings)?;
+    let robust =
+        settings.model == ReflectionModel::Dichromatic && settings.variant == Variant::Robust;
+    let mut problem = problem_from_input(input, settings)?;
     let vertex_count = problem.vertex_count();
+    // The robust variant's subdivision level comes from the coverage of every pixel, before stage 1's
+    // subset is taken.
+    let levels = robust.then(|| robust_levels(&problem, settings.diffuse_resolution));
+    if robust && settings.stage1_grid > 1 {
+        problem.views = problem
+            .views
+            .iter()
+            .map(|v| subsampled(v, vertex_count, settings.stage1_grid))
+            .collect();
+        if problem.views.iter().all(|v| v.is_empty()) {
+            return Err(SolverError::AllSaturated {
+                covered: problem.views.iter().map(|v| v.covered).sum(),
+                threshold: settings.saturation,
+            });
+        }
+    }
     let weights = settings.weights();
     let stop = settings.stop_rule();
 
@@ -343,8 +367,18 @@ pub fn separate_with_progress(
         stages.push(report);
     }
 
-    if settings.model == ReflectionModel::Dichromatic && settings.variant == Variant::Robust {
-        return separate_robust(input, settings, problem, params, stages, on_iteration);
+    if let Some(levels) = levels {
+        let normals = std::mem::take(&mut problem.normals);
+        drop(problem);
+        return separate_robust(
+            input,
+            settings,
+            levels,
+            normals,
+            params,
+            stages,
+            on_iteration,
+        );
     }
 
     // The mirror specular per vertex and view, rendered into the views (stage 2's initial g, or the
@@ -404,17 +438,10 @@ pub fn separate_with_progress(
     })
 }
 
-/// The robust variant's stage 2 (see [`crate::robust`]) after stage 1 ran on the input mesh `coarse`.
-fn separate_robust(
-    input: &SceneInput<'_>,
-    settings: &Settings,
-    coarse: Problem,
-    mut params: Params,
-    mut stages: Vec<StageReport>,
-    on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
-) -> Result<Separation, SolverError> {
-    let coarse_count = coarse.vertex_count();
-    let levels = match settings.diffuse_resolution {
+/// The subdivision level of the robust variant: as asked, or for `auto` enough levels that a vertex covers
+/// about one pixel of the view where the input mesh's vertices cover the most pixels.
+fn robust_levels(coarse: &Problem, resolution: DiffuseResolution) -> u32 {
+    match resolution {
         DiffuseResolution::Levels(n) => n,
         DiffuseResolution::Auto => {
             let finest = coarse
@@ -431,9 +458,21 @@ fn separate_robust(
                 .fold(0.0, f64::max);
             levels_for_pixels_per_vertex(finest, MAX_LEVELS)
         }
-    };
-    let normals = coarse.normals.clone();
-    drop(coarse);
+    }
+}
+
+/// The robust variant's stage 2 (see [`crate::robust`]) after stage 1 ran on the input mesh (whose unit
+/// normals are `normals`), on a mesh subdivided `levels` times.
+fn separate_robust(
+    input: &SceneInput<'_>,
+    settings: &Settings,
+    levels: u32,
+    normals: Vec<[f32; 3]>,
+    mut params: Params,
+    mut stages: Vec<StageReport>,
+    on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
+) -> Result<Separation, SolverError> {
+    let coarse_count = normals.len();
     let fine_mesh = subdivided(input.vertices, input.faces, Some(&normals), None, levels)
         .map_err(SolverError::Mesh)?;
     let fine_normals = fine_mesh.normals.clone().unwrap_or_default();
@@ -1017,6 +1056,38 @@ mod tests {
         // The robust stage's objective does not rise over its rounds.
         let h = &out.stages[1].history;
         assert!(h.last().unwrap().total <= h[0].total + 1e-12);
+    }
+
+    #[test]
+    fn stage_one_on_a_pixel_grid_changes_no_robust_output_image() {
+        // In the robust variant stage 1 only gives the light: fitting it on one pixel in four must leave
+        // the highlight-free images and the specular exactly as with every pixel, and the light close.
+        let scene = textured_scene();
+        let run = |grid: u32| {
+            let settings = Settings {
+                stage1_grid: grid,
+                max_iters: 200,
+                sphere_directions: 512,
+                ..Settings::default()
+            };
+            separate(&scene.input(), &settings).unwrap()
+        };
+        let (full, grid) = (run(1), run(2));
+        assert!(grid.stages[0].history.len() > 1);
+        for (a, b) in full.views.iter().zip(&grid.views) {
+            assert_eq!(a.highlight_free, b.highlight_free);
+            assert_eq!(a.specular, b.specular);
+        }
+        assert_eq!(full.chroma, grid.chroma);
+        let dl: f64 = full
+            .light
+            .iter()
+            .zip(&grid.light)
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let norm: f64 = full.light.iter().map(|a| a * a).sum::<f64>().sqrt();
+        assert!(dl < 0.1 * norm, "light moved by {dl} of {norm}");
     }
 
     #[test]

@@ -275,18 +275,30 @@ fn view_specular(
             (0..3).map(|k| (i[k] - dd[k]) * chroma[k]).sum()
         })
         .collect();
-    let smoothed = if settings.smoothing > 0.0 {
-        let (w, h) = (view.width as usize, view.height as usize);
-        let mut value = vec![0.0; w * h];
-        let mut weight = vec![0.0; w * h];
-        for (s, &p) in view.pixel.iter().enumerate() {
-            value[p as usize] = along[s];
-            weight[p as usize] = 1.0;
+    let smoothed = if settings.smoothing > 0.0 && !view.is_empty() {
+        // Blur only the samples' bounding box: the pixels outside it carry value and weight 0, so the
+        // result inside is the same as over the whole image (and a face is a fraction of the frame).
+        let w = view.width as usize;
+        let (mut x0, mut x1, mut y0, mut y1) = (usize::MAX, 0, usize::MAX, 0);
+        for &p in &view.pixel {
+            let (x, y) = (p as usize % w, p as usize / w);
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
         }
-        masked_blur(w, h, &mut value, &mut weight, settings.smoothing);
+        let (cw, ch) = (x1 + 1 - x0, y1 + 1 - y0);
+        let crop = |p: u32| (p as usize / w - y0) * cw + (p as usize % w - x0);
+        let mut value = vec![0.0; cw * ch];
+        let mut weight = vec![0.0; cw * ch];
+        for (s, &p) in view.pixel.iter().enumerate() {
+            value[crop(p)] = along[s];
+            weight[crop(p)] = 1.0;
+        }
+        masked_blur(cw, ch, &mut value, &mut weight, settings.smoothing);
         view.pixel
             .iter()
-            .map(|&p| value[p as usize] / weight[p as usize].max(1e-12))
+            .map(|&p| value[crop(p)] / weight[crop(p)].max(1e-12))
             .collect()
     } else {
         along

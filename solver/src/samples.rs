@@ -235,7 +235,60 @@ pub fn view_samples_from_raster(
         }
     }
 
-    // Chunk tables, built in parallel and concatenated in chunk order.
+    Ok(assemble(
+        raster.width,
+        raster.height,
+        centre,
+        covered,
+        pixel,
+        bary,
+        rgb,
+        &ids,
+        saturated,
+        vertex_count,
+    ))
+}
+
+/// The samples of `view` at the pixels whose column and row are multiples of `cell` (one in `cell²`, spread
+/// evenly over the view), for fitting a few global parameters on fewer pixels. `covered` is kept (it counts
+/// the view's pixels on the mesh); the saturated samples are dropped (nothing is written from this subset).
+pub fn subsampled(view: &ViewSamples, vertex_count: usize, cell: u32) -> ViewSamples {
+    let cell = cell.max(1);
+    let w = view.width.max(1);
+    let keep: Vec<usize> = (0..view.len())
+        .filter(|&s| {
+            let p = view.pixel[s];
+            (p % w) % cell == 0 && (p / w) % cell == 0
+        })
+        .collect();
+    assemble(
+        view.width,
+        view.height,
+        view.centre,
+        view.covered,
+        keep.iter().map(|&s| view.pixel[s]).collect(),
+        keep.iter().map(|&s| view.bary[s]).collect(),
+        keep.iter().map(|&s| view.rgb[s]).collect(),
+        &keep.iter().map(|&s| view.vertex_ids(s)).collect::<Vec<_>>(),
+        SaturatedSamples::default(),
+        vertex_count,
+    )
+}
+
+/// Builds the chunk tables (in parallel, concatenated in chunk order) and the seen-bitset of a view's samples.
+#[allow(clippy::too_many_arguments)]
+fn assemble(
+    width: u32,
+    height: u32,
+    centre: [f64; 3],
+    covered: usize,
+    pixel: Vec<u32>,
+    bary: Vec<[f32; 2]>,
+    rgb: Vec<[f32; 3]>,
+    ids: &[[u32; 3]],
+    saturated: SaturatedSamples,
+    vertex_count: usize,
+) -> ViewSamples {
     let tables: Vec<(Vec<u32>, Vec<[u16; 3]>)> = ids
         .par_chunks(SAMPLE_CHUNK)
         .map(|chunk| {
@@ -255,7 +308,6 @@ pub fn view_samples_from_raster(
             (table, corners)
         })
         .collect();
-    drop(ids);
     let mut chunk_vertices = Vec::with_capacity(tables.iter().map(|t| t.0.len()).sum());
     let mut chunk_start = Vec::with_capacity(tables.len() + 1);
     let mut corner = Vec::with_capacity(pixel.len());
@@ -270,9 +322,9 @@ pub fn view_samples_from_raster(
         corner.extend_from_slice(&corners);
     }
 
-    Ok(ViewSamples {
-        width: raster.width,
-        height: raster.height,
+    ViewSamples {
+        width,
+        height,
         centre,
         covered,
         pixel,
@@ -283,7 +335,7 @@ pub fn view_samples_from_raster(
         chunk_start,
         seen,
         saturated,
-    })
+    }
 }
 
 /// The unit direction `o_vj` from a surface point to the camera centre (paper eq. 9's `ω_o`); zero when the
@@ -375,6 +427,50 @@ mod tests {
         let s = view_samples_from_raster(&raster, &faces, 4, img, None, 0.5, [0.0; 3]).unwrap();
         assert!(s.is_empty());
         assert_eq!(s.saturated.pixel.len(), 6);
+    }
+
+    #[test]
+    fn subsampling_keeps_the_grid_pixels_with_their_triangles() {
+        let (raster, faces, image) = tiny();
+        let img = ImageRef {
+            width: 4,
+            height: 2,
+            data: &image,
+        };
+        let s = view_samples_from_raster(&raster, &faces, 4, img, None, 0.98, [0.0; 3]).unwrap();
+        // Usable pixels 1, 3, 6, 7 of the 4×2 image; a 2-pixel grid keeps only pixels 0 and 2 (columns 0
+        // and 2 of row 0), neither usable, so nothing; a 1-pixel grid keeps everything.
+        let all = subsampled(&s, 4, 1);
+        assert_eq!(all.pixel, s.pixel);
+        assert_eq!(all.rgb, s.rgb);
+        assert_eq!(
+            (0..4).map(|i| all.vertex_ids(i)).collect::<Vec<_>>(),
+            (0..4).map(|i| s.vertex_ids(i)).collect::<Vec<_>>()
+        );
+        assert_eq!(all.covered, s.covered);
+        assert!(all.saturated.pixel.is_empty());
+        let none = subsampled(&s, 4, 2);
+        assert!(none.is_empty() && none.covered == 6);
+        // A 4×4 raster of one triangle keeps pixels 0, 2, 8 and 10.
+        let raster = Raster {
+            width: 4,
+            height: 4,
+            tri: vec![0; 16],
+            bary: vec![[0.25, 0.25]; 16],
+            depth: vec![1.0; 16],
+        };
+        let image = vec![0.5f32; 48];
+        let img = ImageRef {
+            width: 4,
+            height: 4,
+            data: &image,
+        };
+        let s = view_samples_from_raster(&raster, &faces, 4, img, None, 0.98, [0.0; 3]).unwrap();
+        let q = subsampled(&s, 4, 2);
+        assert_eq!(q.pixel, vec![0, 2, 8, 10]);
+        assert_eq!(q.vertex_ids(3), [0, 1, 2]);
+        assert_eq!(q.weights(1), s.weights(2));
+        assert!((0..3).all(|v| q.is_seen(v)) && !q.is_seen(3));
     }
 
     #[test]

@@ -234,6 +234,10 @@ pub struct RunArgs {
     /// `paper`: stage 2 exactly as the paper (its anchor; drifts into dark blotches on real meshes).
     #[arg(long, value_enum, default_value_t = VariantArg::Robust)]
     pub variant: VariantArg,
+    /// Robust variant: fit stage 1 (there only the SH light, for the albedo and lighting.json) on one pixel
+    /// of each N×N cell (1: every pixel). Changes no output image; makes stage 1 N² times cheaper.
+    #[arg(long, value_name = "N", default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=16))]
+    pub stage1_grid: u32,
     /// Robust variant: `auto` subdivides the mesh until a vertex covers about one pixel of the finest
     /// view; N subdivides N times (0 keeps the input mesh; each level multiplies the vertices by 4).
     #[arg(long, default_value = "auto", value_parser = parse_diffuse_resolution)]

@@ -374,6 +374,7 @@ fn settings_from_args(args: &RunArgs, encoding: Encoding, views: &[LoadedView]) 
             prior: args.specular_prior,
             ..Default::default()
         },
+        stage1_grid: args.stage1_grid,
         lambda_nn: args.lambda_nn,
         lambda_osp: args.lambda_osp,
         no_nn: args.no_nn,
@@ -520,6 +521,8 @@ fn report_json(
         "output": args.out,
         "settings": {
             "model": format!("{:?}", settings.model).to_lowercase(),
+            "variant": format!("{:?}", settings.variant).to_lowercase(),
+            "stage1_grid": settings.stage1_grid,
             "lambda_nn": settings.lambda_nn,
             "lambda_osp": settings.lambda_osp,
             "no_nn": settings.no_nn,
