@@ -1,0 +1,91 @@
+# Shared by scripts/reconstruct.sh and scripts/loop.sh (sourced, not run): logging of COLMAP calls, steps that
+# stop the script with their name, CUDA detection, and the hlr binary.
+#
+# The caller sets SCRIPT (its name, for messages) and LOG (the log file every COLMAP call and its output go to).
+# COLMAP is `colmap` on PATH unless $COLMAP names another binary.
+
+COLMAP=${COLMAP:-colmap}
+
+say() { printf 'hlr: %s\n' "$*" >&2; }
+die() { printf '%s: error: %s\n' "$SCRIPT" "$*" >&2; exit 2; }
+
+# The argument of an option, or an error naming the option.
+need_arg() { # need_arg OPTION NUMBER_OF_REMAINING_ARGS
+  [ "$2" -ge 2 ] || die "$1 needs a value (see --help)"
+}
+
+abspath() { # the absolute path of an existing or not yet existing file
+  case $1 in /*) printf '%s\n' "$1" ;; *) printf '%s/%s\n' "$PWD" "$1" ;; esac
+}
+
+# step [-o FILE | -O FILE] NAME CMD...: logs `+ CMD` (shell-quoted, copy-pasteable) to stderr and to $LOG, runs CMD
+# with its output appended to $LOG, and on failure stops the script naming the step, its exit status and the
+# log's tail. -o FILE: CMD's stdout goes to FILE instead (its stderr to $LOG); -O FILE: both go to FILE, and are
+# appended to $LOG afterwards.
+step() {
+  local out="" both=0
+  case $1 in
+    -o) out=$2; shift 2 ;;
+    -O) out=$2; both=1; shift 2 ;;
+  esac
+  local name=$1; shift
+  local line rc=0 t0=$SECONDS
+  line=$(printf '%q ' "$@")
+  line=${line% }
+  printf '+ %s\n' "$line" >>"$LOG"
+  printf '+ %s\n' "$line" >&2
+  if [ -z "$out" ]; then
+    "$@" >>"$LOG" 2>&1 </dev/null || rc=$?
+  elif [ "$both" = 0 ]; then
+    "$@" >"$out" 2>>"$LOG" </dev/null || rc=$?
+  else
+    "$@" >"$out" 2>&1 </dev/null || rc=$?
+    cat "$out" >>"$LOG"
+  fi
+  if [ "$rc" -ne 0 ]; then
+    printf '%s: step %s failed (exit status %s); the last lines of its output (all of it in %s):\n' \
+      "$SCRIPT" "$name" "$rc" "$LOG" >&2
+    tail -n 15 "$LOG" | sed 's/^/    /' >&2
+    exit 1
+  fi
+  printf '# %s: done in %ss\n' "$name" "$((SECONDS - t0))" >>"$LOG"
+}
+
+# colmap_version: the first line of `colmap -h` ("COLMAP 3.8 -- Structure-from-Motion ...") without the tail.
+colmap_version() {
+  "$COLMAP" -h 2>&1 | head -n 1 | sed 's/ --.*//'
+}
+
+# colmap_cuda: sets CUDA to `yes` or `no`, and CUDA_WHY to the evidence (for the one line that says why dense
+# stereo is skipped). COLMAP's `colmap -h` names its build ("... with CUDA" / "... without CUDA"); where it does
+# not, `colmap patch_match_stereo -h` fails on a build without CUDA ("Dense stereo reconstruction requires CUDA").
+colmap_cuda() {
+  local banner version
+  command -v "$COLMAP" >/dev/null 2>&1 || die "COLMAP not found ('$COLMAP' is not on PATH; install it or set COLMAP=/path/to/colmap)"
+  banner=$("$COLMAP" -h 2>&1 | head -n 3 || true)
+  version=$(printf '%s\n' "$banner" | head -n 1 | sed 's/ --.*//')
+  case $banner in
+    *"without CUDA"*) CUDA_WHY="this COLMAP ($version, built without CUDA) has no patch_match_stereo"; CUDA=no; return ;;
+    *"with CUDA"*) CUDA_WHY="$version, built with CUDA"; CUDA=yes; return ;;
+  esac
+  if "$COLMAP" patch_match_stereo -h >/dev/null 2>&1; then
+    CUDA_WHY="$version: patch_match_stereo -h runs"; CUDA=yes
+  else
+    CUDA_WHY="this COLMAP ($version) refuses patch_match_stereo (no CUDA)"; CUDA=no
+  fi
+}
+
+# find_hlr: sets HLR to the hlr binary: --hlr, else $HLR_BIN, else `hlr` on PATH, else this checkout's
+# target/release/hlr (or $CARGO_TARGET_DIR/release/hlr).
+find_hlr() {
+  local here repo
+  here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+  repo=$(dirname "$here")
+  if [ -n "${HLR:-}" ]; then :
+  elif [ -n "${HLR_BIN:-}" ]; then HLR=$HLR_BIN
+  elif command -v hlr >/dev/null 2>&1; then HLR=$(command -v hlr)
+  elif [ -x "${CARGO_TARGET_DIR:-$repo/target}/release/hlr" ]; then HLR=${CARGO_TARGET_DIR:-$repo/target}/release/hlr
+  else die "hlr not found: build it (cargo build --release -p hlr-stage), put it on PATH, or pass --hlr PATH"
+  fi
+  [ -x "$HLR" ] || die "hlr binary $HLR does not exist or is not executable"
+}
