@@ -1,0 +1,212 @@
+#!/usr/bin/env bash
+# The reconstruct -> remove -> reconstruct loop around hlr, with the workspace's poses kept:
+#   round 0   the original pass: feature_extractor, exhaustive_matcher, point_triangulator on the original images
+#   round N   hlr run on the ORIGINAL images with round N-1's model (and mesh), then the same pass on its cleaned
+#             images; where COLMAP has CUDA also image_undistorter, patch_match_stereo, stereo_fusion and
+#             poisson_mesher, whose mesh the next round uses.
+# Every round is written to L/round_N.partial and renamed to L/round_N when complete (L = W/loop, or --out); a
+# rerun removes stale .partial folders, keeps the complete rounds and goes on from the last one.
+set -euo pipefail
+SCRIPT=loop.sh
+HERE=$(cd "$(dirname "$0")" && pwd)
+. "$HERE/colmap-lib.sh"
+
+usage() {
+  cat <<'EOF'
+Usage: scripts/loop.sh --workspace W --iterations K [--mesh PATH] [--out L] [--dense auto|cuda|none]
+                       [--threads N] [--hlr PATH] [-- HLR_RUN_ARGS...]
+
+K rounds of: hlr run on W's original images with the latest model and mesh, then a second COLMAP pass on the
+cleaned images with W's poses kept (feature_extractor, exhaustive_matcher, point_triangulator; with CUDA also
+patch_match_stereo, stereo_fusion, poisson_mesher for a new mesh). Round 0 is the same pass on the original
+images, the baseline the rounds are compared against.
+
+  --workspace W      a COLMAP workspace with images/, a sparse model and database.db (what reconstruct.sh or
+                     hlr synth writes); read, never written, except for L when L is inside W
+  --iterations K     rounds of hlr run (K >= 1); a rerun with a larger K goes on from the last complete round
+  --mesh PATH        the mesh for round 1 (default: W's, as hlr finds it: W/dense/meshed-poisson.ply ...)
+  --out L            the loop folder (default W/loop: the one place the loop writes inside W)
+  --dense MODE       auto (default): a new mesh per round where COLMAP has CUDA; cuda: require it; none: keep
+                     the input mesh
+  --threads N        threads for COLMAP and hlr (default: all cores)
+  --hlr PATH         the hlr binary (default: $HLR_BIN, hlr on PATH, or this checkout's target/release/hlr)
+  -- ARGS            passed to every `hlr run` (e.g. -- --max-iters 300)
+
+Outputs, per round N in L/round_N/: clean/ (hlr run's workspace; round >= 1), database.db and sparse/ (the
+second pass), dense/ (CUDA only), eval.json (hlr eval, where W/ground_truth exists), model_analyzer.txt,
+stats.json, colmap.log (every command line and its output). L/table.md: registered images, points, mean track
+length, mean reprojection error (model_analyzer), the hlr objective and the hlr eval scores, per round.
+Needs COLMAP (`colmap` on PATH or $COLMAP), hlr, and python3 (standard library only; $PYTHON to choose one).
+EOF
+}
+
+ws="" iters="" mesh="" out="" dense=auto threads="" hlr_args=()
+while [ $# -gt 0 ]; do
+  case $1 in
+    --workspace) need_arg "$1" $#; ws=$2; shift 2 ;;
+    --iterations) need_arg "$1" $#; iters=$2; shift 2 ;;
+    --mesh) need_arg "$1" $#; mesh=$2; shift 2 ;;
+    --out) need_arg "$1" $#; out=$2; shift 2 ;;
+    --dense) need_arg "$1" $#; dense=$2; shift 2 ;;
+    --threads) need_arg "$1" $#; threads=$2; shift 2 ;;
+    --hlr) need_arg "$1" $#; HLR=$2; shift 2 ;;
+    --) shift; hlr_args=("$@"); break ;;
+    -h|--help) usage; exit 0 ;;
+    *) die "unknown argument '$1' (see --help)" ;;
+  esac
+done
+[ -n "$ws" ] || die "--workspace W is required (see --help)"
+[ -n "$iters" ] || die "--iterations K is required (see --help)"
+[[ $iters =~ ^[1-9][0-9]*$ ]] || die "--iterations $iters: expected a whole number >= 1"
+[ -d "$ws" ] || die "--workspace $ws: no such folder"
+case $dense in auto|cuda|none) ;; *) die "--dense $dense: expected auto, cuda or none" ;; esac
+[ -z "$threads" ] || [[ $threads =~ ^[1-9][0-9]*$ ]] || die "--threads $threads: expected a positive whole number"
+if [ -n "$mesh" ]; then
+  [ -f "$mesh" ] || die "--mesh $mesh: no such file"
+  mesh=$(cd "$(dirname "$mesh")" && pwd)/$(basename "$mesh")
+fi
+PY=${PYTHON:-python3}
+command -v "$PY" >/dev/null 2>&1 || die "python3 not found (set PYTHON=/path/to/python3)"
+find_hlr
+ws=$(cd "$ws" && pwd)
+loop=${out:-$ws/loop}
+mkdir -p "$loop"
+loop=$(cd "$loop" && pwd)
+json_get() { "$PY" "$HERE/hlr_loop.py" get "$1" "$2"; }
+
+# One loop at a time per loop folder.
+if command -v flock >/dev/null 2>&1; then
+  exec 9>"$loop/.lock"
+  flock -n 9 || die "another loop.sh is running on $loop"
+fi
+LOG=$loop/loop.log
+
+# --- what W holds, as hlr reads it ---------------------------------------------------------------------
+inspect_args=(); [ -n "$mesh" ] && inspect_args=(--mesh "$mesh")
+step -o "$loop/inspect.json" "hlr inspect" "$HLR" inspect --workspace "$ws" "${inspect_args[@]}" --json --quiet
+[ "$(json_get "$loop/inspect.json" layout)" = sparse ] \
+  || die "$ws: hlr reads it as an undistorted (dense) workspace; the loop runs on the original images: pass the project folder (with images/ and sparse/N)"
+images=$(json_get "$loop/inspect.json" images_path)
+model=$(json_get "$loop/inspect.json" sparse_path)
+database=$(json_get "$loop/inspect.json" database.path 2>/dev/null) \
+  || die "$ws has no database.db: the loop's passes start from a copy of the database the model was made from (reconstruct.sh writes it), so that image and camera ids agree"
+input_mesh=$(json_get "$loop/inspect.json" mesh.path 2>/dev/null) \
+  || die "$ws: no mesh found (W/dense/meshed-poisson.ply or meshed-delaunay.ply): pass --mesh PATH"
+gt=""; [ -d "$ws/ground_truth/diffuse" ] && gt=$ws/ground_truth
+
+colmap_cuda
+gpu=0; [ "$CUDA" = yes ] && gpu=1
+if [ "$dense" = cuda ] && [ "$CUDA" = no ]; then die "--dense cuda: $CUDA_WHY"; fi
+run_dense=no
+if [ "$dense" != none ] && [ "$CUDA" = yes ]; then run_dense=yes; fi
+if [ "$run_dense" = no ]; then
+  why=$CUDA_WHY; [ "$dense" = none ] && why="--dense none"
+  say "dense stereo skipped: $why; every round uses the input mesh $input_mesh"
+fi
+thread_args() { [ -z "$threads" ] || printf '%s\n' "--$1" "$threads"; }
+
+# The settings the rounds are made with; a rerun with others would mix rounds of two loops.
+settings=$(printf 'driver=loop.sh\nworkspace=%s\nmodel=%s\ndatabase=%s\nmesh=%s\ndense=%s\nhlr_run_args=%s\n' \
+  "$ws" "$model" "$database" "$input_mesh" "$run_dense" "${hlr_args[*]:-}")
+if [ -f "$loop/settings.txt" ]; then
+  if [ "$(cat "$loop/settings.txt")" != "$settings" ]; then
+    printf '%s: error: %s was made with other settings; pass the same flags, or remove it (or use --out) to start over:\n' "$SCRIPT" "$loop" >&2
+    diff <(cat "$loop/settings.txt") <(printf '%s\n' "$settings") | sed 's/^/    /' >&2 || true
+    exit 2
+  fi
+else
+  printf '%s\n' "$settings" >"$loop/settings.txt"
+fi
+
+for stale in "$loop"/round_*.partial; do
+  [ -e "$stale" ] || continue
+  say "removing $stale (an interrupted round)"
+  rm -rf "$stale"
+done
+
+# second_pass DIR IMAGES: a copy of W's database with the features cleared (same image and camera ids as the
+# model), SIFT on IMAGES, exhaustive matching, point_triangulator with W's poses (--clear_points 1 drops the
+# model's old points and keypoints), model_analyzer.
+second_pass() {
+  local dir=$1 imgs=$2
+  cp "$database" "$dir/database.db"
+  step database_cleaner "$COLMAP" database_cleaner --type features --database_path "$dir/database.db"
+  step feature_extractor "$COLMAP" feature_extractor --database_path "$dir/database.db" --image_path "$imgs" \
+    --SiftExtraction.use_gpu "$gpu" $(thread_args SiftExtraction.num_threads)
+  step exhaustive_matcher "$COLMAP" exhaustive_matcher --database_path "$dir/database.db" \
+    --SiftMatching.use_gpu "$gpu" $(thread_args SiftMatching.num_threads)
+  mkdir "$dir/sparse"
+  step point_triangulator "$COLMAP" point_triangulator --database_path "$dir/database.db" --image_path "$imgs" \
+    --input_path "$model" --output_path "$dir/sparse" --clear_points 1 $(thread_args Mapper.num_threads)
+  step -O "$dir/model_analyzer.txt" model_analyzer "$COLMAP" model_analyzer --path "$dir/sparse"
+}
+
+dense_pass() { # dense_pass DIR IMAGES: a new mesh DIR/dense/meshed-poisson.ply from the cleaned images
+  local dir=$1 imgs=$2
+  step image_undistorter "$COLMAP" image_undistorter --image_path "$imgs" --input_path "$dir/sparse" \
+    --output_path "$dir/dense" --output_type COLMAP
+  step patch_match_stereo "$COLMAP" patch_match_stereo --workspace_path "$dir/dense" --workspace_format COLMAP \
+    --PatchMatchStereo.geom_consistency true
+  step stereo_fusion "$COLMAP" stereo_fusion --workspace_path "$dir/dense" --workspace_format COLMAP \
+    --input_type geometric --output_path "$dir/dense/fused.ply"
+  step poisson_mesher "$COLMAP" poisson_mesher --input_path "$dir/dense/fused.ply" \
+    --output_path "$dir/dense/meshed-poisson.ply"
+}
+
+finish_round() { # finish_round N: the table, then the rename that makes the round complete
+  local n=$1
+  mv "$loop/round_$n.partial" "$loop/round_$n"
+  "$PY" "$HERE/hlr_loop.py" table --loop "$loop" --out "$loop/table.md" >/dev/null
+  say "round $n complete: $loop/round_$n"
+}
+
+for ((n = 0; n <= iters; n++)); do
+  if [ -d "$loop/round_$n" ]; then
+    say "round $n: complete, kept ($loop/round_$n)"
+    continue
+  fi
+  dir=$loop/round_$n.partial
+  mkdir "$dir"
+  LOG=$dir/colmap.log
+  t0=$SECONDS
+  if [ "$n" = 0 ]; then
+    say "round 0: the original pass on $images (poses of $model)"
+    second_pass "$dir" "$images"
+    eval_args=()
+    if [ -n "$gt" ]; then
+      step -o "$dir/eval.json" "hlr eval" "$HLR" eval --pred "$images" --gt "$gt" --json --quiet
+      eval_args=(--eval "$dir/eval.json")
+    fi
+    "$PY" "$HERE/hlr_loop.py" record --round 0 --images "$images" --model "$model" \
+      --analyzer "$dir/model_analyzer.txt" "${eval_args[@]}" --seconds $((SECONDS - t0)) --out "$dir/stats.json"
+  else
+    prev=$loop/round_$((n - 1))
+    round_mesh=$input_mesh mesh_source=input
+    if [ -f "$prev/dense/meshed-poisson.ply" ]; then
+      round_mesh=$prev/dense/meshed-poisson.ply mesh_source="round $((n - 1)) poisson_mesher"
+    fi
+    say "round $n/$iters: hlr run on the original images, model round_$((n - 1))/sparse, mesh $round_mesh"
+    step "hlr run" "$HLR" run --workspace "$ws" --images "$images" --sparse "$prev/sparse" \
+      --database "$prev/database.db" --mesh "$round_mesh" --out "$dir/clean" --quiet \
+      $(thread_args threads) "${hlr_args[@]}"
+    eval_args=()
+    if [ -n "$gt" ]; then
+      step -o "$dir/eval.json" "hlr eval" "$HLR" eval --pred "$dir/clean" --gt "$gt" --json --quiet
+      eval_args=(--eval "$dir/eval.json")
+    fi
+    say "round $n/$iters: second pass on the cleaned images"
+    second_pass "$dir" "$dir/clean/images"
+    if [ "$run_dense" = yes ]; then
+      dense_pass "$dir" "$dir/clean/images"
+    fi
+    # The record names the cleaned images where they are once the round is renamed.
+    "$PY" "$HERE/hlr_loop.py" record --round "$n" --images "$loop/round_$n/clean/images" --model "$prev/sparse" \
+      --analyzer "$dir/model_analyzer.txt" --report "$dir/clean/hlr/report.json" "${eval_args[@]}" \
+      --mesh "$round_mesh" --mesh-source "$mesh_source" --seconds $((SECONDS - t0)) --out "$dir/stats.json"
+  fi
+  finish_round "$n"
+done
+
+LOG=$loop/loop.log
+say "table ($loop/table.md):"
+cat "$loop/table.md" >&2
