@@ -1,0 +1,278 @@
+#!/usr/bin/env python3
+"""scripts/loop.sh's loop through pycolmap: the reconstruct -> remove -> reconstruct loop for pycolmap users.
+
+    python scripts/loop.py --workspace W --iterations K [--mesh PATH] [--out L] [--dense auto|cuda|none]
+                           [--threads N] [--hlr PATH] [-- HLR_RUN_ARGS...]
+
+Round 0 is the original pass (SIFT, exhaustive matching, triangulation with W's poses, on W's images); round N
+runs `hlr run` (a subprocess) on W's ORIGINAL images with round N-1's model and mesh, then the same pass on its
+cleaned images, and where pycolmap has CUDA (`pycolmap.has_cuda`) also undistort_images, patch_match_stereo,
+stereo_fusion and poisson_meshing for the next round's mesh. Same layout as loop.sh (L = W/loop unless --out):
+L/round_N/{clean,database.db,sparse,dense,eval.json,stats.json,pycolmap.log}, L/table.md, L/settings.txt; a
+round is written to round_N.partial and renamed when complete, and a rerun goes on from the last complete round.
+Beyond loop.sh's table, every record holds the colour spread and the points with track length >= 3
+(scripts/hlr_loop.py). The databases are copies of W/database.db with the features cleared; pycolmap 4.x
+upgrades a copy of a COLMAP 3.8 database to the 4.x schema (hlr reads both). The functions below can be
+called from Python: `run_loop(...)`, `second_pass(...)`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import hlr_loop  # noqa: E402
+
+
+class LoopError(Exception):
+    pass
+
+
+def say(msg: str) -> None:
+    print(f"hlr: {msg}", file=sys.stderr, flush=True)
+
+
+def find_hlr(explicit: str | None) -> Path:
+    repo = Path(__file__).resolve().parent.parent
+    cands = [explicit, os.environ.get("HLR_BIN"), shutil.which("hlr"),
+             str(Path(os.environ.get("CARGO_TARGET_DIR", repo / "target")) / "release/hlr")]
+    for c in cands:
+        if c:
+            p = Path(c)
+            if p.is_file() and os.access(p, os.X_OK):
+                return p
+            if c == explicit:
+                raise LoopError(f"--hlr {c}: does not exist or is not executable")
+    raise LoopError("hlr not found: build it (cargo build --release -p hlr-stage), put it on PATH, or pass --hlr")
+
+
+class Round:
+    """Logging of one round: every call's line to stderr and to the round's pycolmap.log."""
+
+    def __init__(self, log: Path):
+        self.log = log
+
+    def note(self, line: str) -> None:
+        print(f"+ {line}", file=sys.stderr, flush=True)
+        with open(self.log, "a") as f:
+            f.write(f"+ {line}\n")
+
+    def run(self, name: str, argv: list, stdout: Path | None = None) -> None:
+        argv = [str(a) for a in argv]
+        self.note(shlex.join(argv))
+        with open(self.log, "a") as log:
+            out = open(stdout, "w") if stdout else log
+            try:
+                p = subprocess.run(argv, stdout=out, stderr=log, stdin=subprocess.DEVNULL)
+            finally:
+                if stdout:
+                    out.close()
+        if p.returncode != 0:
+            tail = "".join(open(self.log).readlines()[-15:])
+            raise LoopError(f"step {name} failed (exit status {p.returncode}); the last lines of its output "
+                            f"(all of it in {self.log}):\n{tail}")
+
+    def call(self, name: str, fn, *args, shown_args: list[str] | None = None, **kwargs):
+        def show(v):
+            if isinstance(v, (bool, int, float, str)):
+                return repr(v)
+            if isinstance(v, Path):
+                return repr(str(v))
+            if hasattr(type(v), "__members__"):  # a pybind11 enum such as Device.cpu
+                return f"{type(v).__name__}.{v.name}"
+            return type(v).__name__ + "(...)"
+        shown = ", ".join((shown_args or [show(a) for a in args]) + [f"{k}={show(v)}" for k, v in kwargs.items()])
+        self.note(f"pycolmap.{fn.__name__}({shown})")
+        try:
+            return fn(*args, **kwargs)
+        except Exception as e:  # pycolmap raises RuntimeError / ValueError with COLMAP's message
+            raise LoopError(f"step {name} failed: {e} (log: {self.log})") from e
+
+
+def second_pass(rnd: Round, database: Path, images: Path, model: Path, out: Path, threads: int, device):
+    """A copy of `database` with the features cleared (so image and camera ids agree with `model`), SIFT on
+    `images`, exhaustive matching, triangulation with `model`'s poses (clear_points). Returns the Reconstruction."""
+    import pycolmap
+    db_path = out / "database.db"
+    shutil.copyfile(database, db_path)
+    rnd.note(f"clear keypoints, descriptors, matches, two-view geometries of {db_path}")
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        db.clear_keypoints()
+        db.clear_descriptors()
+        db.clear_matches()
+        db.clear_two_view_geometries()
+    finally:
+        db.close()
+    eo = pycolmap.FeatureExtractionOptions()
+    eo.num_threads = threads
+    rnd.call("extract_features", pycolmap.extract_features, db_path, images, extraction_options=eo, device=device)
+    mo = pycolmap.FeatureMatchingOptions()
+    mo.num_threads = threads
+    rnd.call("match_exhaustive", pycolmap.match_exhaustive, db_path, matching_options=mo, device=device)
+    (out / "sparse").mkdir()
+    rec = pycolmap.Reconstruction(str(model))
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = threads
+    return rnd.call("triangulate_points", pycolmap.triangulate_points, rec, db_path, images, out / "sparse",
+                    clear_points=True, options=opts,
+                    shown_args=[f"pycolmap.Reconstruction({str(model)!r})", repr(str(db_path)), repr(str(images)),
+                                repr(str(out / "sparse"))])
+
+
+def dense_pass(rnd: Round, out: Path, images: Path) -> Path:
+    import pycolmap
+    dense = out / "dense"
+    rnd.call("undistort_images", pycolmap.undistort_images, dense, out / "sparse", images)
+    pm = pycolmap.PatchMatchOptions()
+    pm.geom_consistency = True
+    rnd.call("patch_match_stereo", pycolmap.patch_match_stereo, dense, options=pm)
+    rnd.call("stereo_fusion", pycolmap.stereo_fusion, dense / "fused.ply", dense, output_type="ply")
+    rnd.call("poisson_meshing", pycolmap.poisson_meshing, dense / "fused.ply", dense / "meshed-poisson.ply")
+    return dense / "meshed-poisson.ply"
+
+
+def run_loop(workspace: Path, iterations: int, *, mesh: Path | None = None, out: Path | None = None,
+             dense: str = "auto", threads: int = -1, hlr: str | None = None, hlr_args: list[str] = ()) -> list[dict]:
+    """Runs (or resumes) the loop; returns the records of rounds 0..iterations."""
+    import pycolmap
+    if iterations < 1:
+        raise LoopError(f"--iterations {iterations}: expected a whole number >= 1")
+    ws = Path(workspace).resolve()
+    if not ws.is_dir():
+        raise LoopError(f"--workspace {workspace}: no such folder")
+    if mesh is not None and not Path(mesh).is_file():
+        raise LoopError(f"--mesh {mesh}: no such file")
+    hlr_bin = find_hlr(hlr)
+    loop = Path(out).resolve() if out else ws / "loop"
+    loop.mkdir(parents=True, exist_ok=True)
+
+    inspect = ["inspect", "--workspace", ws, "--json", "--quiet"] + (["--mesh", Path(mesh).resolve()] if mesh else [])
+    p = subprocess.run([str(hlr_bin), *map(str, inspect)], capture_output=True, text=True)
+    if p.returncode != 0:
+        raise LoopError(f"hlr inspect --workspace {ws} failed:\n{p.stderr}")
+    info = json.loads(p.stdout)
+    if info["layout"] != "sparse":
+        raise LoopError(f"{ws}: hlr reads it as an undistorted (dense) workspace; the loop runs on the original "
+                        "images: pass the project folder (with images/ and sparse/N)")
+    if not info.get("database"):
+        raise LoopError(f"{ws} has no database.db: the loop's passes start from a copy of the database the model "
+                        "was made from (reconstruct.sh writes it), so that image and camera ids agree")
+    if not info.get("mesh"):
+        raise LoopError(f"{ws}: no mesh found (W/dense/meshed-poisson.ply or meshed-delaunay.ply): pass --mesh PATH")
+    images, model = Path(info["images_path"]), Path(info["sparse_path"])
+    database, input_mesh = Path(info["database"]["path"]), Path(info["mesh"]["path"])
+    gt = ws / "ground_truth" if (ws / "ground_truth/diffuse").is_dir() else None
+
+    if dense == "cuda" and not pycolmap.has_cuda:
+        raise LoopError("--dense cuda: this pycolmap was built without CUDA (pycolmap.has_cuda is False)")
+    run_dense = dense != "none" and pycolmap.has_cuda
+    if not run_dense:
+        why = "--dense none" if dense == "none" else \
+            f"this pycolmap ({pycolmap.__version__}, built without CUDA) has no patch_match_stereo"
+        say(f"dense stereo skipped: {why}; every round uses the input mesh {input_mesh}")
+    device = pycolmap.Device.auto if pycolmap.has_cuda else pycolmap.Device.cpu
+
+    settings = (f"driver=loop.py\nworkspace={ws}\nmodel={model}\ndatabase={database}\nmesh={input_mesh}\n"
+                f"dense={'yes' if run_dense else 'no'}\nhlr_run_args={' '.join(hlr_args)}\n")
+    sfile = loop / "settings.txt"
+    if sfile.exists() and sfile.read_text() != settings:
+        raise LoopError(f"{loop} was made with other settings; pass the same flags, or remove it (or use --out) "
+                        f"to start over:\n  was: {sfile.read_text()!r}\n  now: {settings!r}")
+    sfile.write_text(settings)
+    for stale in sorted(loop.glob("round_*.partial")):
+        say(f"removing {stale} (an interrupted round)")
+        shutil.rmtree(stale)
+
+    records = []
+    thread_args = ["--threads", str(threads)] if threads > 0 else []
+    for n in range(iterations + 1):
+        final = loop / f"round_{n}"
+        if final.is_dir():
+            say(f"round {n}: complete, kept ({final})")
+            records.append(hlr_loop.read_json(final / "stats.json"))
+            continue
+        part = loop / f"round_{n}.partial"
+        part.mkdir()
+        rnd = Round(part / "pycolmap.log")
+        t0 = time.monotonic()
+        if n == 0:
+            say(f"round 0: the original pass on {images} (poses of {model})")
+            pass_images, report, mesh_used, mesh_source, used_model = images, None, None, None, model
+            ev_pred = images
+        else:
+            prev = loop / f"round_{n - 1}"
+            mesh_used, mesh_source = input_mesh, "input"
+            if (prev / "dense/meshed-poisson.ply").is_file():
+                mesh_used, mesh_source = prev / "dense/meshed-poisson.ply", f"round {n - 1} poisson_meshing"
+            used_model = prev / "sparse"
+            say(f"round {n}/{iterations}: hlr run on the original images, model round_{n - 1}/sparse, mesh {mesh_used}")
+            rnd.run("hlr run", [hlr_bin, "run", "--workspace", ws, "--images", images, "--sparse", used_model,
+                                "--database", prev / "database.db", "--mesh", mesh_used, "--out", part / "clean",
+                                "--quiet", *thread_args, *hlr_args])
+            report = hlr_loop.read_json(part / "clean/hlr/report.json")
+            pass_images, ev_pred = part / "clean/images", part / "clean"
+        ev = None
+        if gt is not None:
+            rnd.run("hlr eval", [hlr_bin, "eval", "--pred", ev_pred, "--gt", gt, "--json", "--quiet"],
+                    stdout=part / "eval.json")
+            ev = hlr_loop.read_json(part / "eval.json")
+        if n > 0:
+            say(f"round {n}/{iterations}: second pass on the cleaned images")
+        rec = second_pass(rnd, database, pass_images, model, part, threads, device)
+        if n > 0 and run_dense:
+            dense_pass(rnd, part, pass_images)
+        stats = hlr_loop.model_stats(rec)
+        stats["colour_spread"] = hlr_loop.colour_spread(rec, pass_images)
+        final_images = str(pass_images).replace(str(part), str(final), 1)
+        record = hlr_loop.make_record(n, final_images, str(used_model), stats, report=report, ev=ev,
+                                      mesh=str(mesh_used) if mesh_used else None, mesh_source=mesh_source,
+                                      seconds=round(time.monotonic() - t0, 1))
+        (part / "stats.json").write_text(json.dumps(record, indent=1) + "\n")
+        os.replace(part, final)
+        hlr_loop.write_atomic(loop / "table.md", hlr_loop.table(hlr_loop.complete_rounds(loop)))
+        say(f"round {n} complete: {final}")
+        records.append(record)
+    return records
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    hlr_args = []
+    if "--" in argv:
+        i = argv.index("--")
+        argv, hlr_args = argv[:i], argv[i + 1:]
+    ap = argparse.ArgumentParser(prog="loop.py", description=__doc__.split("\n")[0],
+                                 epilog="Arguments after -- go to every `hlr run` (e.g. -- --max-iters 300).")
+    ap.add_argument("--workspace", required=True, type=Path)
+    ap.add_argument("--iterations", required=True, type=int)
+    ap.add_argument("--mesh", type=Path)
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--dense", choices=["auto", "cuda", "none"], default="auto")
+    ap.add_argument("--threads", type=int, default=-1)
+    ap.add_argument("--hlr")
+    a = ap.parse_args(argv)
+    import pycolmap
+    pycolmap.logging.minloglevel = 1  # COLMAP's INFO lines would bury the steps; warnings and errors stay
+    try:
+        run_loop(a.workspace, a.iterations, mesh=a.mesh, out=a.out, dense=a.dense, threads=a.threads,
+                 hlr=a.hlr, hlr_args=hlr_args)
+    except LoopError as e:
+        print(f"loop.py: error: {e}", file=sys.stderr)
+        return 2
+    loop = a.out or a.workspace / "loop"
+    say(f"table ({loop / 'table.md'}):")
+    sys.stderr.write((loop / "table.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
