@@ -17,9 +17,10 @@ Command line (standard library only):
   python3 hlr_loop.py table --loop L [--out FILE]
   python3 hlr_loop.py get FILE KEY[.KEY...]          (a value of a JSON file, for shell scripts)
 and, with numpy and pycolmap:
-  python3 hlr_loop.py measure --loop L [--workspace W]
+  python3 hlr_loop.py measure --loop L
       adds to every complete round's record the cross-view colour spread of its triangulated points and the
-      number of points with track length >= 3 (`colour_spread`, `points_track3`), and prints the table.
+      number of points with track length >= 3 (`colour_spread`, `points_track3`; see `measure`), and prints
+      the table and the colour spread's parts.
 """
 
 from __future__ import annotations
@@ -220,19 +221,67 @@ def model_stats(rec) -> dict:
     }
 
 
+def loop_workspace(loop: Path) -> Path:
+    """The workspace a loop folder was made from (its settings.txt)."""
+    try:
+        text = (Path(loop) / "settings.txt").read_text()
+    except FileNotFoundError:
+        raise SystemExit(f"hlr_loop: {loop}/settings.txt: no such file (is {loop} a loop folder?)")
+    m = re.search(r"^workspace=(.*)$", text, re.M)
+    if not m:
+        raise SystemExit(f"hlr_loop: {loop}/settings.txt: no workspace= line")
+    return Path(m.group(1))
+
+
+def spread_parts(rec, own_images: Path, original_images: Path, gt_diffuse: Path | None) -> dict:
+    """colour_spread (in `own_images`), colour_spread_original (in `original_images`) and colour_spread_gt (in
+    the true diffuse images `gt_diffuse`; None without) of the points of `rec`."""
+    return {"colour_spread": colour_spread(rec, own_images),
+            "colour_spread_original": colour_spread(rec, original_images),
+            "colour_spread_gt": colour_spread(rec, gt_diffuse) if gt_diffuse else None}
+
+
+def ground_truth_diffuse(workspace: Path) -> Path | None:
+    gt = Path(workspace) / "ground_truth/diffuse"
+    return gt if gt.is_dir() else None
+
+
 def measure(loop: Path) -> list[dict]:
-    """Adds colour_spread and points_track3 to the record of every complete round of `loop` (rewriting its
-    stats.json) and returns the records. Each pass is measured with its own images (the record's `images`)."""
+    """Adds to the record of every complete round of `loop` (rewriting its stats.json) and returns the records:
+    `points_track3`; `colour_spread`, each pass measured with its own images (the record's `images`); and, to
+    tell the highlights' part from the rest, the same points' spread in the workspace's original images
+    (`colour_spread_original`) and, where it has ground truth, in the true diffuse images (`colour_spread_gt`:
+    what is left with no highlight at all: keypoint placement on fine texture, 8-bit rounding)."""
     import pycolmap
+    ws = loop_workspace(loop)
+    rounds = complete_rounds(loop)
+    original = Path(rounds[0]["images"]) if rounds and rounds[0]["round"] == 0 else ws / "images"
     out = []
-    for r in complete_rounds(loop):
+    for r in rounds:
         d = Path(loop) / f"round_{r['round']}"
         rec = pycolmap.Reconstruction(str(d / "sparse"))
         r["points_track3"] = model_stats(rec)["points_track3"]
-        r["colour_spread"] = colour_spread(rec, Path(r["images"]))
+        r.update(spread_parts(rec, Path(r["images"]), original, ground_truth_diffuse(ws)))
         write_atomic(d / "stats.json", json.dumps(r, indent=1) + "\n")
         out.append(r)
     return out
+
+
+def spread_table(records: list[dict]) -> str:
+    """The colour spread at each pass's points, in its own images, in the original images and in the true
+    diffuse images, and the part above the true diffuse's (what highlights add)."""
+    rows = ["| round | pass | points | own images | original images | true diffuse | own - true | original - true |",
+            "|---|---|---|---|---|---|---|---|"]
+    for r in records:
+        if "colour_spread_original" not in r:
+            continue
+        g = r.get("colour_spread_gt")
+        rows.append("| " + " | ".join([
+            str(r["round"]), r["pass"], str(r["points"]), _f(r["colour_spread"], ".3f"),
+            _f(r["colour_spread_original"], ".3f"), _f(g, ".3f"),
+            _f(None if g is None else r["colour_spread"] - g, ".3f"),
+            _f(None if g is None else r["colour_spread_original"] - g, ".3f")]) + " |")
+    return "\n".join(rows) + "\n"
 
 
 # --- command line -----------------------------------------------------------------------------------------
@@ -288,9 +337,10 @@ def main(argv=None) -> int:
             v = v[k]
         print("" if v is None else v)
     elif a.cmd == "measure":
-        text = table(measure(a.loop))
+        records = measure(a.loop)
+        text = table(records)
         write_atomic(a.loop / "table.md", text)
-        sys.stdout.write(text)
+        sys.stdout.write(text + "\ncolour spread (0-255) at each pass's points:\n\n" + spread_table(records))
     return 0
 
 

@@ -231,7 +231,7 @@ def run_loop(workspace: Path, iterations: int, *, mesh: Path | None = None, out:
         if n > 0 and run_dense:
             dense_pass(rnd, part, pass_images)
         stats = hlr_loop.model_stats(rec)
-        stats["colour_spread"] = hlr_loop.colour_spread(rec, pass_images)
+        stats.update(hlr_loop.spread_parts(rec, pass_images, images, hlr_loop.ground_truth_diffuse(ws)))
         final_images = str(pass_images).replace(str(part), str(final), 1)
         record = hlr_loop.make_record(n, final_images, str(used_model), stats, report=report, ev=ev,
                                       mesh=str(mesh_used) if mesh_used else None, mesh_source=mesh_source,
@@ -271,6 +271,8 @@ def main(argv=None) -> int:
     loop = a.out or a.workspace / "loop"
     say(f"table ({loop / 'table.md'}):")
     sys.stderr.write((loop / "table.md").read_text())
+    say("colour spread (0-255) at each pass's points:")
+    sys.stderr.write(hlr_loop.spread_table(hlr_loop.complete_rounds(loop)))
     return 0
 
 

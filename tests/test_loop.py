@@ -1,0 +1,339 @@
+"""The reconstruct -> remove -> reconstruct loop (scripts/reconstruct.sh, scripts/loop.sh, scripts/loop.py) on
+`hlr synth` workspaces with COLMAP 3.8 on the CPU, measured with pycolmap.
+
+What the issue asks and what is asserted:
+- the cleaned pass triangulates no fewer points with track length >= 3 than the original pass (within 2%);
+- round 2's `hlr eval` RMSE is no worse than round 1's;
+- the cross-view colour spread of the triangulated points (scripts/hlr_loop.py: colour_spread) is lower for the
+  cleaned pass than for the original pass. The issue's bar, a fall by at least half, is NOT met on our data and
+  is not asserted: the ground-truth diffuse images sampled at the same keypoints already spread by more than half
+  of the original pass's figure (keypoint placement on skin texture finer than a pixel, 8-bit rounding), so even
+  a perfect removal could not halve it. What is asserted instead holds with margin: at the cleaned pass's
+  points, the spread above that ground-truth floor falls by at least half from the original images to the
+  cleaned ones. EVALUATION.md gives every figure.
+- without CUDA the scripts say in one line that dense stereo is skipped and why, and keep the input mesh;
+- a killed loop leaves its complete rounds intact and a rerun goes on from the last one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pycolmap
+import pytest
+
+from conftest import REPO, run_hlr
+
+sys.path.insert(0, str(REPO / "scripts"))
+import hlr_loop  # noqa: E402
+
+HAVE_COLMAP = shutil.which("colmap") is not None
+pytestmark = pytest.mark.skipif(not HAVE_COLMAP, reason="COLMAP CLI not installed")
+SCRIPTS = REPO / "scripts"
+HLR_ARGS = ("--", "--max-iters", "300")  # what every `hlr run` of the loop gets here, to keep the test short
+THREADS = ("--threads", "2")
+
+
+def colmap_has_cuda() -> bool:
+    p = subprocess.run(["colmap", "-h"], capture_output=True, text=True) if HAVE_COLMAP else None
+    return p is not None and "with CUDA" in (p.stdout + p.stderr) and "without CUDA" not in (p.stdout + p.stderr)
+
+
+CUDA = colmap_has_cuda()
+
+
+def script(hlr, name: str, *args, check: bool = True, timeout: float = 600) -> subprocess.CompletedProcess:
+    env = dict(os.environ, HLR_BIN=str(hlr), PYTHON=sys.executable)
+    argv = [sys.executable, str(SCRIPTS / name)] if name.endswith(".py") else [str(SCRIPTS / name)]
+    p = subprocess.run([*argv, *map(str, args)], capture_output=True, text=True, env=env, timeout=timeout)
+    if check and p.returncode != 0:
+        pytest.fail(f"{name} {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr[-4000:]}")
+    return p
+
+
+def tree_hash(root: Path, skip: str | None = None) -> dict:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*"))
+            if p.is_file() and not (skip and p.relative_to(root).parts[0] == skip)}
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# loop.sh, two rounds, on the small workspace test_run.py uses (6 views, 360x480, seed 3, the default 120 deg arc)
+
+@pytest.fixture(scope="module")
+def small_ws(hlr, tmp_path_factory):
+    ws = tmp_path_factory.mktemp("loop") / "ws"
+    run_hlr(hlr, "synth", "--out", ws, "--views", 6, "--width", 360, "--height", 480, "--seed", 3, "--quiet")
+    return ws
+
+
+@pytest.fixture(scope="module")
+def looped(hlr, small_ws):
+    before = tree_hash(small_ws)
+    t0 = time.time()
+    p = script(hlr, "loop.sh", "--workspace", small_ws, "--iterations", 2, *THREADS, *HLR_ARGS)
+    seconds = time.time() - t0
+    assert tree_hash(small_ws, skip="loop") == before, "loop.sh wrote inside W outside W/loop"
+    loop = small_ws / "loop"
+    records = hlr_loop.measure(loop)
+    recs = {r["round"]: pycolmap.Reconstruction(str(loop / f"round_{r['round']}/sparse")) for r in records}
+    floor = {r["round"]: r["colour_spread_gt"] for r in records}
+    in_original = {r["round"]: r["colour_spread_original"] for r in records}
+    print(f"\nloop.sh, 2 rounds, {seconds:.0f} s:\n" + hlr_loop.table(records) + "\n" + hlr_loop.spread_table(records))
+    return {"loop": loop, "stderr": p.stderr, "records": records, "recs": recs, "floor": floor,
+            "in_original": in_original}
+
+
+def test_table_figures_are_model_analyzers_and_pycolmap_agrees(looped):
+    assert [r["round"] for r in looped["records"]] == [0, 1, 2]
+    for r in looped["records"]:
+        rec = looped["recs"][r["round"]]
+        mine = hlr_loop.model_stats(rec)
+        text = (looped["loop"] / f"round_{r['round']}/model_analyzer.txt").read_text()
+        assert hlr_loop.parse_model_analyzer(text) == {k: r[k] for k in hlr_loop.parse_model_analyzer(text)}
+        assert r["registered_images"] == mine["registered_images"] == 6
+        assert r["points"] == mine["points"] > 50
+        assert r["observations"] == mine["observations"]
+        assert r["mean_track_length"] == pytest.approx(mine["mean_track_length"], rel=1e-5)
+        assert r["mean_reprojection_error_px"] == pytest.approx(mine["mean_reprojection_error_px"], rel=1e-4)
+        assert r["eval"]["views"] == 6
+    table = (looped["loop"] / "table.md").read_text()
+    assert len([l for l in table.splitlines() if re.match(r"\| \d+ \|", l)]) == 3
+
+
+def test_cleaned_pass_keeps_the_points_with_long_tracks(looped):
+    rows = looped["records"]
+    for r in rows[1:]:
+        assert r["points_track3"] >= 0.98 * rows[0]["points_track3"], (r["round"], r["points_track3"],
+                                                                       rows[0]["points_track3"])
+
+
+def test_colour_spread_falls(looped):
+    rows, floor, orig = looped["records"], looped["floor"], looped["in_original"]
+    s0 = rows[0]["colour_spread"]
+    for r in rows[1:]:
+        n = r["round"]
+        # The issue's comparison: each pass measured with its own images.
+        assert r["colour_spread"] < s0, (n, r["colour_spread"], s0)
+        # At this pass's points: the spread above the ground-truth floor halves from original to cleaned images.
+        assert r["colour_spread"] - floor[n] <= 0.5 * (orig[n] - floor[n]), (n, r["colour_spread"], orig[n], floor[n])
+    # Why the issue's bar (half of s0) cannot be met here: the floor alone is more than half of s0.
+    assert floor[0] > 0.5 * s0
+
+
+def test_later_rounds_are_no_worse(looped):
+    rows = looped["records"]
+    assert rows[1]["eval"]["rmse_x100"] < rows[0]["eval"]["rmse_x100"], "hlr run did not clean the images"
+    assert rows[2]["eval"]["rmse_x100"] <= rows[1]["eval"]["rmse_x100"]
+    # Round 2 ran on round 1's model and database; without CUDA on the input mesh.
+    rep = json.loads((looped["loop"] / "round_2/clean/hlr/report.json").read_text())
+    assert Path(rep["sparse_path"]) == looped["loop"] / "round_1/sparse"
+    if not CUDA:
+        assert rows[2]["mesh_source"] == "input" and rows[2]["mesh"] == rows[1]["mesh"]
+
+
+@pytest.mark.skipif(CUDA, reason="this COLMAP has CUDA: dense stereo runs")
+def test_without_cuda_one_plain_line_says_dense_stereo_is_skipped(looped):
+    lines = [l for l in looped["stderr"].splitlines() if "dense stereo skipped" in l]
+    assert len(lines) == 1, looped["stderr"]
+    assert "without CUDA" in lines[0] and "input mesh" in lines[0]
+    logs = "".join((looped["loop"] / f"round_{n}/colmap.log").read_text() for n in range(3))
+    assert "patch_match_stereo" not in logs
+    for cmd in ("database_cleaner", "feature_extractor", "exhaustive_matcher", "point_triangulator", "model_analyzer"):
+        assert logs.count(f"+ colmap {cmd} ") == 3, cmd
+        assert looped["stderr"].count(f"+ colmap {cmd} ") == 3, cmd
+
+
+def test_killed_loop_resumes_from_the_last_complete_round(hlr, small_ws, tmp_path):
+    loop = tmp_path / "loop"
+    args = [str(SCRIPTS / "loop.sh"), "--workspace", str(small_ws), "--out", str(loop), "--iterations", "2",
+            *THREADS, *HLR_ARGS]
+    env = dict(os.environ, HLR_BIN=str(hlr), PYTHON=sys.executable)
+    p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+    # Kill the whole process group in the middle of round 2: hlr run is done, the second pass is running.
+    marker = loop / "round_2.partial/colmap.log"
+    deadline = time.time() + 300
+    while not (marker.is_file() and "+ colmap feature_extractor" in marker.read_text()):
+        assert p.poll() is None, "loop.sh ended before round 2"
+        assert time.time() < deadline, "round 2 did not start in 300 s"
+        time.sleep(0.1)
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait(timeout=60)
+    assert (loop / "round_0").is_dir() and (loop / "round_1").is_dir()
+    assert not (loop / "round_2").exists() and (loop / "round_2.partial").is_dir()
+    assert [r["round"] for r in hlr_loop.complete_rounds(loop)] == [0, 1]
+    kept = {n: tree_hash(loop / f"round_{n}") for n in (0, 1)}
+
+    # Another flag: refused, nothing touched.
+    q = script(hlr, "loop.sh", "--workspace", small_ws, "--out", loop, "--iterations", 2, *THREADS,
+               "--", "--max-iters", "200", check=False)
+    assert q.returncode == 2 and "other settings" in q.stderr and "--max-iters 200" in q.stderr
+    assert (loop / "round_2.partial").is_dir()
+
+    r = script(hlr, "loop.sh", "--workspace", small_ws, "--out", loop, "--iterations", 2, *THREADS, *HLR_ARGS)
+    assert f"removing {loop}/round_2.partial" in r.stderr
+    assert "round 0: complete, kept" in r.stderr and "round 1: complete, kept" in r.stderr
+    commands = [l for l in r.stderr.splitlines() if l.startswith("+ ")]
+    assert sum(" run --workspace " in l for l in commands) == 1
+    assert all(("round_2.partial" in l) or ("inspect" in l) for l in commands), commands
+    assert {n: tree_hash(loop / f"round_{n}") for n in (0, 1)} == kept
+    assert [x["round"] for x in hlr_loop.complete_rounds(loop)] == [0, 1, 2]
+    assert not list(loop.glob("*.partial"))
+
+    # A rerun with everything done runs nothing.
+    again = script(hlr, "loop.sh", "--workspace", small_ws, "--out", loop, "--iterations", 2, *THREADS, *HLR_ARGS)
+    assert [l for l in again.stderr.splitlines() if l.startswith("+ ") and "inspect" not in l] == []
+
+
+@pytest.mark.parametrize("args, message", [
+    ((), "--workspace W is required"),
+    (("--workspace", "{ws}"), "--iterations K is required"),
+    (("--workspace", "{ws}", "--iterations", "0"), "--iterations 0: expected a whole number >= 1"),
+    (("--workspace", "{ws}/nope", "--iterations", "1"), "nope: no such folder"),
+    (("--workspace", "{ws}", "--iterations", "1", "--mesh", "{ws}/none.ply"), "--mesh {ws}/none.ply: no such file"),
+    (("--workspace", "{ws}", "--iterations", "1", "--dense", "gpu"), "--dense gpu: expected auto, cuda or none"),
+    (("--workspace", "{ws}", "--iterations", "1", "--frobnicate"), "unknown argument '--frobnicate'"),
+])
+def test_loop_sh_bad_arguments(hlr, small_ws, tmp_path, args, message):
+    ws = tmp_path / "ws"
+    shutil.copytree(small_ws, ws, ignore=shutil.ignore_patterns("loop"))
+    p = script(hlr, "loop.sh", *[a.format(ws=ws) for a in args], check=False)
+    assert p.returncode == 2 and message.format(ws=ws) in p.stderr, p.stderr
+    assert not (ws / "loop").exists() or not list((ws / "loop").glob("round_*"))
+
+
+def test_loop_sh_needs_the_database(hlr, small_ws, tmp_path):
+    ws = tmp_path / "ws"
+    shutil.copytree(small_ws, ws, ignore=shutil.ignore_patterns("loop", "database.db"))
+    p = script(hlr, "loop.sh", "--workspace", ws, "--iterations", 1, check=False)
+    assert p.returncode == 2 and "has no database.db" in p.stderr, p.stderr
+
+
+@pytest.mark.skipif(CUDA, reason="this COLMAP has CUDA")
+def test_loop_sh_dense_cuda_without_cuda_is_refused(hlr, small_ws, tmp_path):
+    p = script(hlr, "loop.sh", "--workspace", small_ws, "--out", tmp_path / "l", "--iterations", 1,
+               "--dense", "cuda", check=False)
+    assert p.returncode == 2 and "--dense cuda: this COLMAP" in p.stderr and "without CUDA" in p.stderr
+    assert not list((tmp_path / "l").glob("round_*"))
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# loop.py: the same loop through pycolmap
+
+def test_loop_py_is_the_same_loop(hlr, small_ws, looped, tmp_path):
+    loop = tmp_path / "pyloop"
+    p = script(hlr, "loop.py", "--workspace", small_ws, "--out", loop, "--iterations", 1, *THREADS, *HLR_ARGS)
+    if not CUDA:
+        lines = [l for l in p.stderr.splitlines() if "dense stereo skipped" in l]
+        assert len(lines) == 1 and "without CUDA" in lines[0]
+    for call in ("extract_features", "match_exhaustive", "triangulate_points"):
+        assert p.stderr.count(f"+ pycolmap.{call}(") == 2, call
+    records = hlr_loop.complete_rounds(loop)
+    assert [r["round"] for r in records] == [0, 1]
+    for r in records:
+        rec = pycolmap.Reconstruction(str(loop / f"round_{r['round']}/sparse"))
+        assert r["registered_images"] == rec.num_reg_images() == 6
+        assert r["points"] == rec.num_points3D() > 50
+        assert r["colour_spread"] == pytest.approx(hlr_loop.colour_spread(rec, Path(r["images"])))
+    # Round 1's hlr run had the same cameras, poses, mesh and images as loop.sh's: the same cleaned images.
+    names = sorted(x.name for x in (small_ws / "images").iterdir())
+    for n in names:
+        assert (loop / "round_1/clean/images" / n).read_bytes() == \
+            (looped["loop"] / "round_1/clean/images" / n).read_bytes(), n
+    assert records[1]["eval"] == looped["records"][1]["eval"]
+    assert records[1]["colour_spread"] < records[0]["colour_spread"]
+    assert "colour spread" in (loop / "table.md").read_text()
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# reconstruct.sh, on a narrower arc (6 views over 40 deg), where COLMAP's mapper finds an initial pair
+
+@pytest.fixture(scope="module")
+def arc_images(hlr, tmp_path_factory):
+    ws = tmp_path_factory.mktemp("rec") / "synth"
+    run_hlr(hlr, "synth", "--out", ws, "--views", 6, "--arc-deg", 40, "--width", 360, "--height", 480,
+            "--seed", 3, "--quiet")
+    return ws
+
+
+@pytest.mark.skipif(CUDA, reason="this COLMAP has CUDA: dense stereo runs instead")
+def test_reconstruct_sh_on_cpu_stops_without_a_mesh_then_takes_one(hlr, arc_images, tmp_path):
+    w = tmp_path / "w"
+    p = script(hlr, "reconstruct.sh", "--images", arc_images / "images", "--workspace", w, *THREADS, check=False)
+    assert p.returncode == 3, p.stderr
+    skipped = [l for l in p.stderr.splitlines() if "dense stereo skipped" in l]
+    assert len(skipped) == 1 and "without CUDA" in skipped[0], p.stderr
+    assert "no mesh: pass --mesh PATH" in p.stderr and "Metashape" in p.stderr
+    log = (w / "reconstruct.log").read_text()
+    for cmd in ("feature_extractor", "exhaustive_matcher", "mapper", "image_undistorter"):
+        assert f"+ colmap {cmd} " in log and f"+ colmap {cmd} " in p.stderr, cmd
+    assert "patch_match_stereo" not in log
+    rec = pycolmap.Reconstruction(str(w / "sparse/0"))
+    assert rec.num_reg_images() == 6 and rec.num_points3D() > 100
+    assert all(c.model.name == "PINHOLE" for c in pycolmap.Reconstruction(str(w / "dense/sparse")).cameras.values())
+    assert not (w / "dense/meshed-poisson.ply").exists()
+
+    mesh = arc_images / "dense/meshed-poisson.ply"
+    q = script(hlr, "reconstruct.sh", "--images", arc_images / "images", "--workspace", w, "--mesh", mesh, *THREADS)
+    assert "+ colmap" not in q.stderr, "a rerun redid steps that were done"
+    assert "dense stereo skipped" in q.stderr and f"using --mesh {mesh}" in q.stderr
+    assert (w / "dense/meshed-poisson.ply").read_bytes() == mesh.read_bytes()
+    info = json.loads(run_hlr(hlr, "inspect", "--workspace", w, "--json").stdout)
+    assert Path(info["mesh"]["path"]).resolve() == (w / "dense/meshed-poisson.ply").resolve()
+    assert Path(info["sparse_path"]).resolve() == (w / "sparse/0").resolve()
+    assert info["database"]["num_images"] == 6
+
+
+def test_reconstruct_sh_failed_step_is_named(hlr, arc_images, tmp_path):
+    p = script(hlr, "reconstruct.sh", "--images", arc_images / "images", "--workspace", tmp_path / "w",
+               "--camera-model", "NOT_A_MODEL", *THREADS, check=False)
+    assert p.returncode == 1
+    assert "step feature_extractor failed" in p.stderr and str(tmp_path / "w/reconstruct.log") in p.stderr
+    assert not (tmp_path / "w/sparse").exists()
+
+
+@pytest.mark.parametrize("args, message", [
+    (("--workspace", "{t}/w"), "--images DIR is required"),
+    (("--images", "{t}/none", "--workspace", "{t}/w"), "--images {t}/none: no such folder"),
+    (("--images", "{img}", "--workspace", "{t}/w", "--dense", "maybe"), "--dense maybe: expected auto, cuda or none"),
+    (("--images", "{img}", "--workspace", "{t}/w", "--mesh", "{t}/none.ply"), "--mesh {t}/none.ply: no such file"),
+    (("--images", "{img}", "--workspace", "{t}/w", "--mesh", "{img}/cam00.png"), "not a PLY file"),
+    (("--images", "{img}", "--workspace", "{t}/w", "--threads", "two"), "--threads two: expected a positive"),
+])
+def test_reconstruct_sh_bad_arguments(hlr, arc_images, tmp_path, args, message):
+    fmt = dict(t=tmp_path, img=arc_images / "images")
+    p = script(hlr, "reconstruct.sh", *[a.format(**fmt) for a in args], check=False)
+    assert p.returncode == 2 and message.format(**fmt) in p.stderr, p.stderr
+    assert not (tmp_path / "w").exists()
+
+
+@pytest.mark.skipif(CUDA, reason="this COLMAP has CUDA")
+def test_reconstruct_sh_dense_cuda_without_cuda_is_refused_before_writing(hlr, arc_images, tmp_path):
+    p = script(hlr, "reconstruct.sh", "--images", arc_images / "images", "--workspace", tmp_path / "w",
+               "--dense", "cuda", check=False)
+    assert p.returncode == 2 and "--dense cuda: this COLMAP" in p.stderr and "without CUDA" in p.stderr
+    assert not (tmp_path / "w").exists()
+
+
+@pytest.mark.parametrize("name", ["reconstruct.sh", "loop.sh", "loop.py"])
+def test_help(hlr, name):
+    p = script(hlr, name, "--help")
+    assert "--workspace" in p.stdout and "usage" in p.stdout.lower()
+
+
+def test_model_analyzer_parser_reads_glog_lines_and_names_what_is_missing(looped):
+    text = (looped["loop"] / "round_0/model_analyzer.txt").read_text()
+    plain = hlr_loop.parse_model_analyzer(text)
+    glog = "\n".join(f"I20250101 12:00:00.000000 1234 model.cc:42] {l}" for l in text.splitlines())
+    assert hlr_loop.parse_model_analyzer(glog) == plain
+    with pytest.raises(ValueError, match="no 'Mean track length:' line"):
+        hlr_loop.parse_model_analyzer(re.sub(r"(?m)^Mean track length.*$", "", text), "x.txt")
