@@ -6,11 +6,12 @@ What the issue asks and what is asserted:
 - round 2's `hlr eval` RMSE is no worse than round 1's;
 - the cross-view colour spread of the triangulated points (scripts/hlr_loop.py: colour_spread) is lower for the
   cleaned pass than for the original pass. The issue's bar, a fall by at least half, is NOT met on our data and
-  is not asserted: the ground-truth diffuse images sampled at the same keypoints already spread by more than half
-  of the original pass's figure (keypoint placement on skin texture finer than a pixel, 8-bit rounding), so even
-  a perfect removal could not halve it. What is asserted instead holds with margin: at the cleaned pass's
-  points, the spread above that ground-truth floor falls by at least half from the original images to the
-  cleaned ones. EVALUATION.md gives every figure.
+  is not asserted: hlr lowers it by about 16% here, and a perfect removal that leaves the camera's noise (the
+  input minus the true specular, scripts/loop_oracle.py) by about 29%; only the noise-free true diffuse images
+  halve it. What is asserted beside the fall holds with margin: at the cleaned pass's points, the spread above
+  the true diffuse's (what highlights add) falls by at least half from the original images to the cleaned ones.
+  EVALUATION.md gives every figure, and the ones this test does not assert (at 12 views of 600x800 the cleaned
+  pass has about 10% fewer points with track length >= 3, and its points are farther from the true surface).
 - without CUDA the scripts say in one line that dense stereo is skipped and why, and keep the input mesh;
 - a killed loop leaves its complete rounds intact and a rerun goes on from the last one.
 """
@@ -126,8 +127,6 @@ def test_colour_spread_falls(looped):
         assert r["colour_spread"] < s0, (n, r["colour_spread"], s0)
         # At this pass's points: the spread above the ground-truth floor halves from original to cleaned images.
         assert r["colour_spread"] - floor[n] <= 0.5 * (orig[n] - floor[n]), (n, r["colour_spread"], orig[n], floor[n])
-    # Why the issue's bar (half of s0) cannot be met here: the floor alone is more than half of s0.
-    assert floor[0] > 0.5 * s0
 
 
 def test_later_rounds_are_no_worse(looped):
@@ -337,3 +336,18 @@ def test_model_analyzer_parser_reads_glog_lines_and_names_what_is_missing(looped
     assert hlr_loop.parse_model_analyzer(glog) == plain
     with pytest.raises(ValueError, match="no 'Mean track length:' line"):
         hlr_loop.parse_model_analyzer(re.sub(r"(?m)^Mean track length.*$", "", text), "x.txt")
+
+
+def test_loop_oracle_runs_the_same_pass_on_a_perfect_removal(hlr, looped):
+    p = script(hlr, "loop_oracle.py", "--loop", looped["loop"], *THREADS)
+    rows = {l.split(" | ")[0].lstrip("| "): l.strip("| ").split(" | ") for l in p.stdout.splitlines()
+            if l.startswith("| ") and not l.startswith("| pass")}
+    assert list(rows) == ["round 0 (original)", "round 1 (cleaned)", "round 2 (cleaned)", "oracle_noisy",
+                          "oracle_noisefree"]
+    for name, r in rows.items():
+        assert int(r[1]) > 50 and float(r[4]) < 1.0, (name, r)  # points, mean reprojection error
+    # The noise-free oracle's own images are the true diffuse; the round rows match the loop's records.
+    assert rows["oracle_noisefree"][7] == rows["oracle_noisefree"][9]
+    assert int(rows["round 0 (original)"][1]) == looped["records"][0]["points"]
+    assert f"{looped['records'][1]['colour_spread']:.3f}" == rows["round 1 (cleaned)"][7]
+    assert "+ colmap point_triangulator" in p.stderr
