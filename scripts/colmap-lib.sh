@@ -1,3 +1,4 @@
+# shellcheck shell=bash
 # Shared by scripts/reconstruct.sh and scripts/loop.sh (sourced, not run): logging of COLMAP calls, steps that
 # stop the script with their name, CUDA detection, and the hlr binary.
 #
@@ -59,6 +60,7 @@ colmap_version() {
 # colmap_cuda: sets CUDA to `yes` or `no`, and CUDA_WHY to the evidence (for the one line that says why dense
 # stereo is skipped). COLMAP's `colmap -h` names its build ("... with CUDA" / "... without CUDA"); where it does
 # not, `colmap patch_match_stereo -h` fails on a build without CUDA ("Dense stereo reconstruction requires CUDA").
+# shellcheck disable=SC2034  # CUDA and CUDA_WHY are read by the scripts that source this file
 colmap_cuda() {
   local banner version
   command -v "$COLMAP" >/dev/null 2>&1 || die "COLMAP not found ('$COLMAP' is not on PATH; install it or set COLMAP=/path/to/colmap)"
@@ -77,6 +79,14 @@ colmap_cuda() {
 
 # find_hlr: sets HLR to the hlr binary: --hlr, else $HLR_BIN, else `hlr` on PATH, else this checkout's
 # target/release/hlr (or $CARGO_TARGET_DIR/release/hlr).
+# threads_opt NAME...: sets THREAD_OPTS to `--NAME $threads` for each NAME where $threads is set, else to nothing.
+threads_opt() {
+  THREAD_OPTS=()
+  [ -z "${threads:-}" ] && return
+  local n
+  for n in "$@"; do THREAD_OPTS+=("--$n" "$threads"); done
+}
+
 find_hlr() {
   local here repo
   here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)

@@ -9,6 +9,7 @@
 set -euo pipefail
 SCRIPT=loop.sh
 HERE=$(cd "$(dirname "$0")" && pwd)
+# shellcheck source=scripts/colmap-lib.sh
 . "$HERE/colmap-lib.sh"
 
 usage() {
@@ -103,7 +104,6 @@ if [ "$run_dense" = no ]; then
   why=$CUDA_WHY; [ "$dense" = none ] && why="--dense none"
   say "dense stereo skipped: $why; every round uses the input mesh $input_mesh"
 fi
-thread_args() { [ -z "$threads" ] || printf '%s\n' "--$1" "$threads"; }
 
 # The settings the rounds are made with; a rerun with others would mix rounds of two loops.
 settings=$(printf 'driver=loop.sh\nworkspace=%s\nmodel=%s\ndatabase=%s\nmesh=%s\ndense=%s\nhlr_run_args=%s\n' \
@@ -131,13 +131,16 @@ second_pass() {
   local dir=$1 imgs=$2
   cp "$database" "$dir/database.db"
   step database_cleaner "$COLMAP" database_cleaner --type features --database_path "$dir/database.db"
+  threads_opt SiftExtraction.num_threads
   step feature_extractor "$COLMAP" feature_extractor --database_path "$dir/database.db" --image_path "$imgs" \
-    --SiftExtraction.use_gpu "$gpu" $(thread_args SiftExtraction.num_threads)
+    --SiftExtraction.use_gpu "$gpu" "${THREAD_OPTS[@]}"
+  threads_opt SiftMatching.num_threads
   step exhaustive_matcher "$COLMAP" exhaustive_matcher --database_path "$dir/database.db" \
-    --SiftMatching.use_gpu "$gpu" $(thread_args SiftMatching.num_threads)
+    --SiftMatching.use_gpu "$gpu" "${THREAD_OPTS[@]}"
   mkdir "$dir/sparse"
+  threads_opt Mapper.num_threads
   step point_triangulator "$COLMAP" point_triangulator --database_path "$dir/database.db" --image_path "$imgs" \
-    --input_path "$model" --output_path "$dir/sparse" --clear_points 1 $(thread_args Mapper.num_threads)
+    --input_path "$model" --output_path "$dir/sparse" --clear_points 1 "${THREAD_OPTS[@]}"
   step -O "$dir/model_analyzer.txt" model_analyzer "$COLMAP" model_analyzer --path "$dir/sparse"
 }
 
@@ -186,9 +189,10 @@ for ((n = 0; n <= iters; n++)); do
       round_mesh=$prev/dense/meshed-poisson.ply mesh_source="round $((n - 1)) poisson_mesher"
     fi
     say "round $n/$iters: hlr run on the original images, model round_$((n - 1))/sparse, mesh $round_mesh"
+    threads_opt threads
     step "hlr run" "$HLR" run --workspace "$ws" --images "$images" --sparse "$prev/sparse" \
       --database "$prev/database.db" --mesh "$round_mesh" --out "$dir/clean" --quiet \
-      $(thread_args threads) "${hlr_args[@]}"
+      "${THREAD_OPTS[@]}" "${hlr_args[@]}"
     eval_args=()
     if [ -n "$gt" ]; then
       step -o "$dir/eval.json" "hlr eval" "$HLR" eval --pred "$dir/clean" --gt "$gt" --json --quiet

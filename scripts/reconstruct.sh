@@ -7,6 +7,7 @@
 # message saying what to pass.
 set -euo pipefail
 SCRIPT=reconstruct.sh
+# shellcheck source=scripts/colmap-lib.sh
 . "$(dirname "$0")/colmap-lib.sh"
 
 usage() {
@@ -96,7 +97,6 @@ n_images=$(find -L "$ws/images" -type f | wc -l)
 
 say "$(colmap_version) ($([ "$cuda" = yes ] && echo with || echo without) CUDA); $n_images photographs; log: $LOG"
 gpu=0; [ "$cuda" = yes ] && gpu=1
-thread_args() { [ -z "$threads" ] || printf '%s\n' "--$1.num_threads" "$threads"; }
 
 # Where no dense stereo runs and no mesh is given, the sparse steps still run (their model is what a mesh from
 # another tool must be aligned to), then the script stops saying what to pass.
@@ -109,15 +109,18 @@ if compgen -G "$ws/sparse/*/cameras.*" >/dev/null; then
   say "sparse: $ws/sparse exists, keeping it (remove it to redo extraction, matching and the mapper)"
 else
   single_args=(); [ "$single" = 1 ] && single_args=(--ImageReader.single_camera 1)
+  threads_opt SiftExtraction.num_threads
   step feature_extractor "$COLMAP" feature_extractor --database_path "$ws/database.db" --image_path "$ws/images" \
     --ImageReader.camera_model "$camera_model" "${single_args[@]}" --SiftExtraction.use_gpu "$gpu" \
-    $(thread_args SiftExtraction)
+    "${THREAD_OPTS[@]}"
+  threads_opt SiftMatching.num_threads
   step exhaustive_matcher "$COLMAP" exhaustive_matcher --database_path "$ws/database.db" \
-    --SiftMatching.use_gpu "$gpu" $(thread_args SiftMatching)
+    --SiftMatching.use_gpu "$gpu" "${THREAD_OPTS[@]}"
   rm -rf "$ws/sparse.partial"
   mkdir -p "$ws/sparse.partial"
+  threads_opt Mapper.num_threads
   step mapper "$COLMAP" mapper --database_path "$ws/database.db" --image_path "$ws/images" \
-    --output_path "$ws/sparse.partial" $(thread_args Mapper)
+    --output_path "$ws/sparse.partial" "${THREAD_OPTS[@]}"
   compgen -G "$ws/sparse.partial/*/cameras.*" >/dev/null \
     || die "mapper built no model from $n_images photographs (no good initial pair; see $LOG): more overlap or texture is needed"
   mv "$ws/sparse.partial" "$ws/sparse"

@@ -158,15 +158,18 @@ def test_killed_loop_resumes_from_the_last_complete_round(hlr, small_ws, tmp_pat
             *THREADS, *HLR_ARGS]
     env = dict(os.environ, HLR_BIN=str(hlr), PYTHON=sys.executable)
     p = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
-    # Kill the whole process group in the middle of round 2: hlr run is done, the second pass is running.
-    marker = loop / "round_2.partial/colmap.log"
-    deadline = time.time() + 300
-    while not (marker.is_file() and "+ colmap feature_extractor" in marker.read_text()):
-        assert p.poll() is None, "loop.sh ended before round 2"
-        assert time.time() < deadline, "round 2 did not start in 300 s"
-        time.sleep(0.1)
-    os.killpg(p.pid, signal.SIGKILL)
-    p.wait(timeout=60)
+    try:
+        # Kill the whole process group in the middle of round 2: hlr run is done, the second pass is running.
+        marker = loop / "round_2.partial/colmap.log"
+        deadline = time.time() + 300
+        while not (marker.is_file() and "+ colmap feature_extractor" in marker.read_text()):
+            assert p.poll() is None, "loop.sh ended before round 2"
+            assert time.time() < deadline, "round 2 did not start in 300 s"
+            time.sleep(0.1)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+        p.wait(timeout=60)
     assert (loop / "round_0").is_dir() and (loop / "round_1").is_dir()
     assert not (loop / "round_2").exists() and (loop / "round_2.partial").is_dir()
     assert [r["round"] for r in hlr_loop.complete_rounds(loop)] == [0, 1]
