@@ -26,8 +26,8 @@
 //!   PBFIC O(1) filter; both are constant-time approximations of the same filter.
 //!
 //! Speed (the ignored test `baseline_yang2010_timing_6000x4000`, release, 2 threads): a 6000×4000 image
-//! takes about 1.5 CPU-seconds in all (so roughly 0.8-1 s wall expected on two free cores: inferred, not
-//! measured; 2.2-3.3 s wall measured on the shared build machine at load ≈ 8), one grid pass about 0.66-0.78 s wall under that load.
+//! takes about 1.5 CPU-seconds in all; 1.53 s wall (median of 5, load average 3.5 from other jobs) on the
+//! 2-core build machine, one grid pass 0.4 s (BENCHMARKS.md).
 
 use rayon::prelude::*;
 
