@@ -170,6 +170,15 @@ def test_killed_loop_resumes_from_the_last_complete_round(hlr, small_ws, tmp_pat
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
         p.wait(timeout=60)
+        # The killed COLMAP and hlr children may still be exiting (holding loop.sh's lock): wait for the
+        # whole process group to be gone, as a user's shell would before the rerun.
+        gone = time.time() + 60
+        while time.time() < gone:
+            try:
+                os.killpg(p.pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
     assert (loop / "round_0").is_dir() and (loop / "round_1").is_dir()
     assert not (loop / "round_2").exists() and (loop / "round_2.partial").is_dir()
     assert [r["round"] for r in hlr_loop.complete_rounds(loop)] == [0, 1]
