@@ -258,7 +258,7 @@ pub fn subsampled(view: &ViewSamples, vertex_count: usize, cell: u32) -> ViewSam
     let keep: Vec<usize> = (0..view.len())
         .filter(|&s| {
             let p = view.pixel[s];
-            (p % w) % cell == 0 && (p / w) % cell == 0
+            (p % w).is_multiple_of(cell) && (p / w).is_multiple_of(cell)
         })
         .collect();
     assemble(
