@@ -13,6 +13,8 @@ pub mod baseline;
 pub mod energy;
 /// Why a separation cannot run.
 pub mod error;
+/// The unit icosphere the tests and benchmarks render.
+pub mod icosphere;
 /// Evaluation metrics: per-view RMSE and SSIM (Wang et al. 2004, as scikit-image), SD/RSD across views.
 pub mod metrics;
 /// Paper eq. (5)-(11): diffuse, mirror and dichromatic reflection models, and the rendering R_j.
