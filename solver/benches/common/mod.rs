@@ -7,6 +7,7 @@
 // Each bench binary includes this module and uses a part of it.
 #![allow(dead_code)]
 
+use colmap_io::pose::quaternion_from_matrix;
 use colmap_io::{Camera, CameraModel, Rigid3};
 use hlr_solver::energy::Problem;
 use hlr_solver::raster::{raster_from_mesh, Raster, RasterOptions};
@@ -67,44 +68,6 @@ fn unit(p: [f64; 3]) -> [f64; 3] {
 pub fn icosphere(levels: u32) -> Mesh {
     let (vertices, faces) = hlr_solver::icosphere::icosphere(levels);
     Mesh { vertices, faces }
-}
-
-/// The unit quaternion `(w, x, y, z)` of a rotation matrix (Shepperd's method).
-fn quaternion_from_matrix(r: &[[f64; 3]; 3]) -> [f64; 4] {
-    let tr = r[0][0] + r[1][1] + r[2][2];
-    if tr > 0.0 {
-        let s = (tr + 1.0).sqrt() * 2.0;
-        [
-            0.25 * s,
-            (r[2][1] - r[1][2]) / s,
-            (r[0][2] - r[2][0]) / s,
-            (r[1][0] - r[0][1]) / s,
-        ]
-    } else if r[0][0] > r[1][1] && r[0][0] > r[2][2] {
-        let s = (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt() * 2.0;
-        [
-            (r[2][1] - r[1][2]) / s,
-            0.25 * s,
-            (r[0][1] + r[1][0]) / s,
-            (r[0][2] + r[2][0]) / s,
-        ]
-    } else if r[1][1] > r[2][2] {
-        let s = (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt() * 2.0;
-        [
-            (r[0][2] - r[2][0]) / s,
-            (r[0][1] + r[1][0]) / s,
-            0.25 * s,
-            (r[1][2] + r[2][1]) / s,
-        ]
-    } else {
-        let s = (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt() * 2.0;
-        [
-            (r[1][0] - r[0][1]) / s,
-            (r[0][2] + r[2][0]) / s,
-            (r[1][2] + r[2][1]) / s,
-            0.25 * s,
-        ]
-    }
 }
 
 /// `cam_from_world` of a camera at `centre` looking at the origin (COLMAP frame: x right, y down, z
