@@ -377,6 +377,68 @@ PY
   done
 fi
 
+# ------------------------------------------------------------------------ stage 1: fast against Adam
+# The same stage-1 objective (`--model mirror`) by both optimisers on every size's workspace: Adam's final
+# objective and the stage's wall time; the fast optimiser's time to first reach an objective no higher
+# (lighting.json: stages[0].history and .seconds) and where it ends; and hlr eval of both outputs.
+race_rows=()
+if [ "$do_runs" = 1 ] && [ -n "$optimizer_default" ]; then
+  for s in "${size_names[@]}"; do
+    read -r label views width height rough <<<"$(size_spec "$s")"
+    dir=$bench_dir/$label
+    ws=$dir/workspace
+    [ -d "$ws" ] || continue
+    mpx=$(awk -v v="$views" -v w="$width" -v h="$height" 'BEGIN {printf "%.3f", v * w * h / 1e6}')
+    n=$runs
+    if awk -v m="$mpx" 'BEGIN {exit !(m > 10)}'; then n=$big_runs; fi
+    size_label="$label ($views × ${width}×${height})"
+    for t in "${threads[@]}"; do
+      rows=()
+      for ((k = 1; k <= n; k++)); do
+        ok=1
+        for opt in adam fast; do
+          log "$label: stage-1 race $k/$n --optimizer $opt --threads $t"
+          rm -rf "$dir/race-$opt" "$dir/race-$opt.partial"
+          if ! measured "$dir/race.time" "$dir/race-$opt.log" "$hlr" run --workspace "$ws" --out "$dir/race-$opt" \
+            -q --model mirror --optimizer "$opt" --threads "$t" || [ "$m_rc" != 0 ]; then
+            race_rows+=("| $size_label | $t | | | | | | | $opt: $(failure "$dir/race-$opt.log") |")
+            failures=$((failures + 1)); ok=0; break
+          fi
+          "$hlr" eval --pred "$dir/race-$opt" --gt "$ws/ground_truth" --json -q >"$dir/race-$opt.eval.json" 2>>"$dir/race-$opt.log" || ok=0
+        done
+        [ "$ok" = 1 ] || break
+        rows+=("$(python3 - "$dir/race-adam" "$dir/race-fast" <<'PY'
+import json, sys
+def load(d):
+    s = json.load(open(f"{d}/hlr/lighting.json"))["stages"][0]
+    e = json.load(open(f"{d}.eval.json"))
+    return s, e
+(a, ea), (f, ef) = load(sys.argv[1]), load(sys.argv[2])
+target = a["history"][-1]["total"]
+t_adam = a["seconds"][-1]
+hit = next((t for h, t in zip(f["history"], f["seconds"]) if h["total"] <= target), None)
+def score(e, k):
+    return e["summary"][k]["mean"] if "summary" in e else e[k]["mean"]
+print("\t".join(str(x) for x in [target, t_adam, len(a["history"]) - 1, "nan" if hit is None else hit,
+      f["history"][-1]["total"], f["seconds"][-1], len(f["history"]) - 1,
+      score(ea, "rmse_x100"), score(ef, "rmse_x100"), score(ea, "ssim"), score(ef, "ssim")]))
+PY
+)")
+      done
+      rm -rf "$dir/race-adam" "$dir/race-fast"
+      [ ${#rows[@]} -gt 0 ] || continue
+      col() { for r in "${rows[@]}"; do cut -f"$1" <<<"$r"; done; }
+      # Medians over the runs of each column.
+      mapfile -t c1 < <(col 1); mapfile -t c2 < <(col 2); mapfile -t c3 < <(col 3); mapfile -t c4 < <(col 4)
+      mapfile -t c5 < <(col 5); mapfile -t c6 < <(col 6); mapfile -t c7 < <(col 7)
+      mapfile -t c8 < <(col 8); mapfile -t c9 < <(col 9); mapfile -t c10 < <(col 10); mapfile -t c11 < <(col 11)
+      t_adam=$(median "${c2[@]}"); t_hit=$(median "${c4[@]}")
+      ratio=$(awk -v a="$t_adam" -v b="$t_hit" 'BEGIN {if (b > 0) printf "%.1f×", a / b; else print "never"}')
+      race_rows+=("| $size_label | $t | ${#rows[@]} | $(printf '%.4e' "$(median "${c1[@]}")") in $(median "${c3[@]}") steps, $(fmt "$t_adam" 2) s | $(fmt "$t_hit" 3) s ($ratio) | $(printf '%.4e' "$(median "${c5[@]}")") in $(median "${c7[@]}") sweeps, $(fmt "$(median "${c6[@]}")" 2) s | $(fmt "$(median "${c8[@]}")" 3) / $(fmt "$(median "${c10[@]}")" 4) | $(fmt "$(median "${c9[@]}")" 3) / $(fmt "$(median "${c11[@]}")" 4) | ok |")
+    done
+  done
+fi
+
 # ---------------------------------------------------------------------------------------------- table
 load_min=$(minimum "${loads[@]}"); load_max=$(maximum "${loads[@]}")
 emit "### $date_iso: \`$cmdline\`"
@@ -413,6 +475,19 @@ if [ ${#run_rows[@]} -gt 0 ]; then
   emit "| size | mesh triangles | variant | optimizer | threads | runs | wall | CPU | solve | s / Mpx | peak RSS | iterations: objective | status |"
   emit "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"
   for r in "${run_rows[@]}"; do emit "$r"; done
+fi
+
+if [ ${#race_rows[@]} -gt 0 ]; then
+  emit ""
+  emit "Stage 1 alone (\`hlr run --model mirror --optimizer adam|fast --threads T\`), the same objective by both: Adam"
+  emit "(the paper's, to its stopping rule) with its final objective, steps and stage wall time; the fast optimiser's"
+  emit "wall time to first reach an objective no higher than Adam's final one (and Adam's time over it), and where it"
+  emit "stops; \`hlr eval\` of the two mirror-removed outputs (RMSE×100 / SSIM, mean over views). Medians over the runs;"
+  emit "times from lighting.json (stages[0].seconds), from the stage's start, its moments included:"
+  emit ""
+  emit "| size | threads | runs | Adam: objective, steps, time | fast: time to Adam's objective | fast: final objective, sweeps, time | Adam RMSE×100 / SSIM | fast RMSE×100 / SSIM | status |"
+  emit "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
+  for r in "${race_rows[@]}"; do emit "$r"; done
 fi
 
 echo

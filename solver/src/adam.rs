@@ -206,6 +206,9 @@ pub struct StageReport {
     pub model: ReflectionModel,
     /// The objective and its terms at iterations `0..=iterations` (before each step, and at the end).
     pub history: Vec<EnergyTerms>,
+    /// Wall seconds from the stage's start to each entry of `history` (how fast the objective fell: what
+    /// the fast optimiser is measured by against Adam).
+    pub seconds: Vec<f64>,
     /// Adam steps taken.
     pub iterations: usize,
     /// Whether the stopping rule ended the stage (rather than the iteration cap).
@@ -228,6 +231,8 @@ pub fn minimise(
     let mut scratch = Scratch::new(problem);
     let mut grad = params.zeros_like();
     let mut history: Vec<EnergyTerms> = Vec::new();
+    let mut seconds: Vec<f64> = Vec::new();
+    let started = std::time::Instant::now();
     let mut objective: Vec<f64> = Vec::new();
     loop {
         let terms = energy_and_gradient(problem, model, params, weights, &mut scratch, &mut grad);
@@ -239,12 +244,14 @@ pub fn minimise(
         }
         on_iteration(model, state.steps(), &terms);
         history.push(terms);
+        seconds.push(started.elapsed().as_secs_f64());
         objective.push(terms.total);
         let converged = stop.should_stop(&objective);
         if converged || state.steps() >= stop.max_iterations {
             return Ok(StageReport {
                 model,
                 history,
+                seconds,
                 iterations: state.steps(),
                 converged,
             });

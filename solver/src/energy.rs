@@ -216,7 +216,6 @@ pub fn energy_and_gradient(
     grad: &mut Params,
 ) -> EnergyTerms {
     let mirror = model == ReflectionModel::Mirror;
-    let vertex_count = problem.vertex_count();
     if mirror && scratch.mirror.len() != problem.views.len() {
         scratch.mirror = problem
             .views
@@ -246,11 +245,6 @@ pub fn energy_and_gradient(
 
     let usable = problem.usable();
     let inv_n = if usable > 0 { 1.0 / usable as f64 } else { 0.0 };
-    let inv_v = if vertex_count > 0 {
-        1.0 / vertex_count as f64
-    } else {
-        0.0
-    };
     let chroma = params.chroma;
     let cc = dot3(chroma, chroma);
     // ∂E0/∂D = a0 r, ∂E0/∂G = a0 ⟨r, C⟩; ∂E_OSP/∂D = −b0 q.
@@ -393,11 +387,69 @@ pub fn energy_and_gradient(
         }
     }
 
+    let sums = PixelSums {
+        e0: pixel_sums[0],
+        osp: pixel_sums[1],
+        g_nn: pixel_sums[2],
+        dchroma: [pixel_sums[3], pixel_sums[4], pixel_sums[5]],
+        dlight,
+    };
+    let shading: &[f64] = shading;
+    let grad_d: &[[f64; 3]] = grad_d;
+    vertex_terms(
+        problem, model, params, weights, shading, grad_d, &sums, grad,
+    )
+}
+
+/// What the per-pixel part of an evaluation gathered (sums over every view and sample of Ω_j), for
+/// [`vertex_terms`]: the raw sums of `‖r‖²` (E0) and `‖P(I − D)‖²` (E_OSP) and of `min(0, g)²`, and the
+/// weighted gradient parts for `C` and `L` that do not go through `d_v`.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct PixelSums {
+    pub e0: f64,
+    pub osp: f64,
+    pub g_nn: f64,
+    pub dchroma: [f64; 3],
+    pub dlight: [f64; SH_COUNT],
+}
+
+/// The part of an evaluation that no longer needs the pixels: `∂/∂d_v` (in `grad_d`, summed over views)
+/// taken back to `a`, `C` and `L` through `d_v = a_v ⊙ C s(n_v)` (eq. 5, 7), the non-negativity terms of
+/// `a`, `k` and of `L` and `s` on the sphere (eq. 17-19), and the weighted total. `grad.k` already holds
+/// the data part of `∂/∂k`. Shared by the per-pixel evaluation and the one from moments.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn vertex_terms(
+    problem: &Problem,
+    model: ReflectionModel,
+    params: &Params,
+    weights: Weights,
+    shading: &[f64],
+    grad_d: &[[f64; 3]],
+    sums: &PixelSums,
+    grad: &mut Params,
+) -> EnergyTerms {
+    let mirror = model == ReflectionModel::Mirror;
+    let vertex_count = problem.vertex_count();
+    let usable = problem.usable();
+    let inv_n = if usable > 0 { 1.0 / usable as f64 } else { 0.0 };
+    let inv_v = if vertex_count > 0 {
+        1.0 / vertex_count as f64
+    } else {
+        0.0
+    };
+    let chroma = params.chroma;
+    let dlight = sums.dlight;
+    let pixel_sums = [
+        sums.e0,
+        sums.osp,
+        sums.g_nn,
+        sums.dchroma[0],
+        sums.dchroma[1],
+        sums.dchroma[2],
+    ];
     // Per vertex: d_v = a_v ⊙ C s(n_v) back to a, C and L; the non-negativity of a.
     let a_nn = weights.nn * 2.0 * inv_v;
     let factors = shading_factors();
-    let shading: &[f64] = shading;
-    let grad_d: &[[f64; 3]] = grad_d;
     let parts: Vec<[f64; SH_COUNT + 4]> = grad
         .albedo
         .par_chunks_mut(VERTEX_CHUNK)

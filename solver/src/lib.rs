@@ -9,16 +9,22 @@
 pub mod adam;
 /// Single-image baselines: Yang 2010, Shen 2013, Souza 2018, with an inverse-intensity illuminant estimate.
 pub mod baseline;
+/// The fast optimiser of stage 1: exact block minimisation (Newton, block-preconditioned CG) on the moments.
+pub mod block_descent;
 /// Paper eq. (14)-(22): the energies E0, E_NN, E_OSP and their analytic gradients.
 pub mod energy;
 /// Why a separation cannot run.
 pub mod error;
 /// The unit icosphere the tests and benchmarks render.
 pub mod icosphere;
+/// Small dense solves (Cholesky) and the leading eigenvector of a 3×3 matrix, for the fast optimiser.
+pub mod linalg;
 /// Evaluation metrics: per-view RMSE and SSIM (Wang et al. 2004, as scikit-image), SD/RSD across views.
 pub mod metrics;
 /// Paper eq. (5)-(11): diffuse, mirror and dichromatic reflection models, and the rendering R_j.
 pub mod model;
+/// The mirror stage's data terms from per-view moments (G, b, S): cost per mesh edge, not per pixel.
+pub mod moments;
 /// Section 4.4: the two-stage separation from mesh, cameras and images to highlight-free images.
 pub mod pipeline;
 /// Per-view rasterizer: visible triangle, perspective-correct barycentric weights and depth per pixel.
@@ -39,7 +45,7 @@ mod test_scene;
 
 pub use error::SolverError;
 pub use pipeline::{
-    separate, separate_with_progress, DiffuseResolution, SceneInput, Separation, Settings, Variant,
-    ViewInput, ViewSeparation,
+    separate, separate_with_progress, DiffuseResolution, Optimizer, SceneInput, Separation,
+    Settings, Variant, ViewInput, ViewSeparation,
 };
 pub use samples::ImageRef;

@@ -18,12 +18,14 @@ use colmap_io::{Camera, Rigid3};
 use rayon::prelude::*;
 
 use crate::adam::{minimise, project_chroma, AdamSettings, StageReport, StopRule};
+use crate::block_descent::{minimise_mirror, FastSettings};
 use crate::energy::{EnergyTerms, Params, Problem, Weights};
 use crate::error::SolverError;
 use crate::model::{
     diffuse_from_params, mirror_intensity_for_view, render3_at, shading_from_basis,
     specular_scalar_from_mirror, widen, ReflectionModel,
 };
+use crate::moments::Moments;
 use crate::raster::{raster_from_mesh, RasterOptions};
 use crate::reduce::scatter_to_vertices;
 use crate::robust::{
@@ -97,6 +99,35 @@ pub enum DiffuseResolution {
     Levels(u32),
 }
 
+/// Which optimiser fits stage 1 (the paper variant's stage 2 is always the paper's Adam).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Optimizer {
+    /// `Fast` where stage 1 only gives the light (the robust variant's two stages), `Adam` where stage 1's
+    /// split of diffuse and specular is the output or stage 2's start (a mirror-only run, the paper
+    /// variant): the fast optimiser reaches a lower objective there, but the objective is flat along
+    /// "albedo along C down, k up", and where it ends on that valley is not where the paper's Adam ends
+    /// (docs/method.md).
+    #[default]
+    Auto,
+    /// Exact block descent on the per-view moments ([`crate::block_descent`]).
+    Fast,
+    /// The paper's full-batch Adam on the pixels ([`crate::adam`]), the reference the fast one is measured
+    /// against.
+    Adam,
+}
+
+impl Optimizer {
+    /// What `Auto` means for a run that is (`robust`) or is not the robust variant's two stages.
+    pub fn resolved(self, robust: bool) -> Optimizer {
+        match self {
+            Optimizer::Auto if robust => Optimizer::Fast,
+            Optimizer::Auto => Optimizer::Adam,
+            other => other,
+        }
+    }
+}
+
 /// The settings of [`separate`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Settings {
@@ -113,6 +144,10 @@ pub struct Settings {
     /// diffuse and specular come from the robust stage on every pixel, so the subset changes no output
     /// image while making stage 1 `stage1_grid²` times cheaper. The paper variant always uses every pixel.
     pub stage1_grid: u32,
+    /// Stage 1's optimiser.
+    pub optimizer: Optimizer,
+    /// The fast optimiser's settings.
+    pub fast: FastSettings,
     /// `λ_NN` (paper: 10).
     pub lambda_nn: f64,
     /// `λ_OSP` (paper: 1).
@@ -149,6 +184,8 @@ impl Default for Settings {
             diffuse_resolution: DiffuseResolution::Auto,
             robust: RobustSettings::default(),
             stage1_grid: 2,
+            optimizer: Optimizer::Auto,
+            fast: FastSettings::default(),
             lambda_nn: 10.0,
             lambda_osp: 1.0,
             no_nn: false,
@@ -313,12 +350,14 @@ pub fn separate_with_progress(
     settings.validate()?;
     let robust =
         settings.model == ReflectionModel::Dichromatic && settings.variant == Variant::Robust;
+    let optimizer = settings.optimizer.resolved(robust);
     let mut problem = problem_from_input(input, settings)?;
     let vertex_count = problem.vertex_count();
     // The robust variant's subdivision level comes from the coverage of every pixel, before stage 1's
     // subset is taken.
     let levels = robust.then(|| robust_levels(&problem, settings.diffuse_resolution));
-    if robust && settings.stage1_grid > 1 {
+    // The fast optimiser works on moments, whose cost does not grow with the pixels: it fits every pixel.
+    if robust && settings.stage1_grid > 1 && optimizer == Optimizer::Adam {
         problem.views = problem
             .views
             .iter()
@@ -354,15 +393,42 @@ pub fn separate_with_progress(
             pixels = problem.usable(),
             "stage 1: mirror model"
         );
-        let report = minimise(
-            &problem,
-            ReflectionModel::Mirror,
-            &mut params,
-            weights,
-            settings.adam,
-            stop,
-            on_iteration,
-        )?;
+        let report = match optimizer {
+            Optimizer::Adam | Optimizer::Auto => minimise(
+                &problem,
+                ReflectionModel::Mirror,
+                &mut params,
+                weights,
+                settings.adam,
+                stop,
+                on_iteration,
+            )?,
+            Optimizer::Fast => {
+                let started = std::time::Instant::now();
+                let moments = Moments::from_problem(&problem, input.faces);
+                tracing::info!(
+                    seconds = started.elapsed().as_secs_f64(),
+                    edges = moments.views.iter().map(|v| v.col.len()).sum::<usize>(),
+                    "stage 1: moments gathered"
+                );
+                let mut report = minimise_mirror(
+                    &problem,
+                    &moments,
+                    &mut params,
+                    weights,
+                    settings.fast,
+                    on_iteration,
+                )?;
+                // The stage's clock starts before the moments, as Adam's starts at its first pass.
+                let gathered =
+                    started.elapsed().as_secs_f64() - report.seconds.last().copied().unwrap_or(0.0);
+                report
+                    .seconds
+                    .iter_mut()
+                    .for_each(|s| *s += gathered.max(0.0));
+                report
+            }
+        };
         log_stage(&report);
         stages.push(report);
     }
@@ -494,22 +560,28 @@ fn separate_robust(
     );
     let rs = settings.robust;
     let mut chroma = chroma;
-    let mut result = robust_separation(&fine, chroma, &rs, &mut |i, t| {
+    let started = std::time::Instant::now();
+    let mut seconds = Vec::new();
+    let mut on_round = |i: usize, t: &EnergyTerms| {
+        if i == 0 {
+            seconds.clear();
+        }
+        seconds.push(started.elapsed().as_secs_f64());
         on_iteration(ReflectionModel::Dichromatic, i, t)
-    });
+    };
+    let mut result = robust_separation(&fine, chroma, &rs, &mut on_round);
     for _ in 1..CHROMA_PASSES {
         let Some(c) = chroma_from_residuals(&fine, &result.diffuse, &result.g, CHROMA_FRACTION)
         else {
             break;
         };
         chroma = c;
-        result = robust_separation(&fine, chroma, &rs, &mut |i, t| {
-            on_iteration(ReflectionModel::Dichromatic, i, t)
-        });
+        result = robust_separation(&fine, chroma, &rs, &mut on_round);
     }
     let report = StageReport {
         model: ReflectionModel::Dichromatic,
         history: result.history.clone(),
+        seconds,
         iterations: settings.robust.iterations,
         converged: true,
     };
@@ -941,6 +1013,66 @@ mod tests {
     }
 
     #[test]
+    fn fast_and_adam_agree_on_stage_one() {
+        // Both minimise the same objective on a textured scene (the model does not fit it exactly): the
+        // fast optimiser at its defaults ends no higher than Adam at the paper's stopping rule, and within
+        // 1 % of Adam run until its objective stops moving.
+        let scene = textured_scene();
+        let run = |optimizer: Optimizer, stop_tolerance: f64, max_iters: usize| {
+            let settings = Settings {
+                model: ReflectionModel::Mirror,
+                optimizer,
+                stop_tolerance,
+                max_iters,
+                ..Settings::default()
+            };
+            separate(&scene.input(), &settings).unwrap()
+        };
+        let fast = run(Optimizer::Fast, 1e-3, 2000);
+        let adam = run(Optimizer::Adam, 1e-3, 2000);
+        let adam_long = run(Optimizer::Adam, 1e-6, 6000);
+        let total = |s: &Separation| s.stages[0].history.last().unwrap().total;
+        let (ef, ea, el) = (total(&fast), total(&adam), total(&adam_long));
+        eprintln!(
+            "objective fast {ef:e} ({} sweeps), Adam {ea:e} ({} steps), Adam to convergence {el:e} ({} steps)",
+            fast.stages[0].iterations,
+            adam.stages[0].iterations,
+            adam_long.stages[0].iterations,
+        );
+        assert!(ef <= ea, "fast {ef} above Adam's {ea}");
+        assert!(
+            (ef - el).abs() <= 0.01 * el,
+            "fast {ef} vs converged Adam {el}"
+        );
+        let h = &fast.stages[0].history;
+        assert!(h.windows(2).all(|w| w[1].total <= w[0].total));
+        assert_eq!(fast.stages[0].seconds.len(), h.len());
+        let c = fast.chroma;
+        assert!(((c[0] * c[0] + c[1] * c[1] + c[2] * c[2]) - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_optimiser_of_stage_one_changes_no_robust_output_image() {
+        // The robust variant takes only the light from stage 1 (for the albedo and lighting.json): its
+        // highlight-free images and specular are the same whichever optimiser fitted stage 1.
+        let scene = textured_scene();
+        let run = |optimizer: Optimizer| {
+            let settings = Settings {
+                optimizer,
+                sphere_directions: 512,
+                ..Settings::default()
+            };
+            separate(&scene.input(), &settings).unwrap()
+        };
+        let (fast, adam) = (run(Optimizer::Fast), run(Optimizer::Adam));
+        for (a, b) in fast.views.iter().zip(&adam.views) {
+            assert_eq!(a.highlight_free, b.highlight_free);
+            assert_eq!(a.specular, b.specular);
+        }
+        assert_eq!(fast.chroma, adam.chroma);
+    }
+
+    #[test]
     fn stage_two_output_is_closer_to_the_true_diffuse_than_the_input() {
         let scene = model_scene(4, 5, 64);
         let settings = Settings {
@@ -1066,6 +1198,7 @@ mod tests {
         let run = |grid: u32| {
             let settings = Settings {
                 stage1_grid: grid,
+                optimizer: Optimizer::Adam,
                 max_iters: 200,
                 sphere_directions: 512,
                 ..Settings::default()
@@ -1425,20 +1558,26 @@ mod tests {
     #[test]
     fn the_separation_does_not_depend_on_the_thread_count() {
         // 10242 vertices (two merge blocks) and two sample chunks per view.
+        // Both optimisers of stage 1; the wall times aside.
         let scene = model_scene(5, 3, 128);
-        let settings = Settings {
-            max_iters: 3,
-            ..quick()
-        };
-        let run = |threads: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap()
-                .install(|| separate(&scene.input(), &settings).unwrap())
-        };
-        let (one, three) = (run(1), run(3));
-        assert!(one.views[0].usable > crate::samples::SAMPLE_CHUNK);
-        assert_eq!(one, three);
+        for optimizer in [Optimizer::Adam, Optimizer::Fast] {
+            let settings = Settings {
+                max_iters: 3,
+                optimizer,
+                ..quick()
+            };
+            let run = |threads: usize| {
+                let mut out = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap()
+                    .install(|| separate(&scene.input(), &settings).unwrap());
+                out.stages.iter_mut().for_each(|s| s.seconds.clear());
+                out
+            };
+            let (one, three) = (run(1), run(3));
+            assert!(one.views[0].usable > crate::samples::SAMPLE_CHUNK);
+            assert_eq!(one, three, "{optimizer:?}");
+        }
     }
 }

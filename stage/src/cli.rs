@@ -234,8 +234,15 @@ pub struct RunArgs {
     /// `paper`: stage 2 exactly as the paper (its anchor; drifts into dark blotches on real meshes).
     #[arg(long, value_enum, default_value_t = VariantArg::Robust)]
     pub variant: VariantArg,
-    /// Robust variant: fit stage 1 (there only the SH light, for the albedo and lighting.json) on one pixel
-    /// of each N×N cell (1: every pixel). Changes no output image; makes stage 1 N² times cheaper.
+    /// Stage 1's optimiser: `fast` minimises the same objective by exact block descent on per-view
+    /// moments, in a fraction of the time; `adam` is the paper's (lr 1e-2, its stopping rule); `auto`
+    /// (default) is `fast` for the robust variant, whose images do not depend on stage 1, and `adam` for
+    /// `--variant paper` and `--model mirror`. The paper variant's stage 2 always runs the paper's Adam.
+    #[arg(long, value_enum, default_value_t = OptimizerArg::Auto)]
+    pub optimizer: OptimizerArg,
+    /// Robust variant with `--optimizer adam`: fit stage 1 (there only the SH light, for the albedo and
+    /// lighting.json) on one pixel of each N×N cell (1: every pixel). Changes no output image; makes
+    /// stage 1 N² times cheaper. The fast optimiser always fits every pixel.
     #[arg(long, value_name = "N", default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=16))]
     pub stage1_grid: u32,
     /// Robust variant: `auto` subdivides the mesh until a vertex covers about one pixel of the finest
@@ -363,6 +370,17 @@ pub enum VariantArg {
     Paper,
     /// The L1 prior and the pixel-resolution diffuse.
     Robust,
+}
+
+/// `--optimizer`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum OptimizerArg {
+    /// `fast` for the robust variant (stage 1 gives only the light there), `adam` otherwise.
+    Auto,
+    /// Exact block descent on per-view moments.
+    Fast,
+    /// The paper's Adam on the pixels.
+    Adam,
 }
 
 /// `--diffuse-resolution`: `auto` or a level count.

@@ -375,6 +375,11 @@ fn settings_from_args(args: &RunArgs, encoding: Encoding, views: &[LoadedView]) 
             ..Default::default()
         },
         stage1_grid: args.stage1_grid,
+        optimizer: match args.optimizer {
+            crate::cli::OptimizerArg::Auto => hlr_solver::Optimizer::Auto,
+            crate::cli::OptimizerArg::Fast => hlr_solver::Optimizer::Fast,
+            crate::cli::OptimizerArg::Adam => hlr_solver::Optimizer::Adam,
+        },
         lambda_nn: args.lambda_nn,
         lambda_osp: args.lambda_osp,
         no_nn: args.no_nn,
@@ -523,6 +528,14 @@ fn report_json(
             "model": format!("{:?}", settings.model).to_lowercase(),
             "variant": format!("{:?}", settings.variant).to_lowercase(),
             "stage1_grid": settings.stage1_grid,
+            "optimizer": format!(
+                "{:?}",
+                settings.optimizer.resolved(
+                    settings.model == ReflectionModel::Dichromatic
+                        && settings.variant == hlr_solver::Variant::Robust
+                )
+            )
+            .to_lowercase(),
             "lambda_nn": settings.lambda_nn,
             "lambda_osp": settings.lambda_osp,
             "no_nn": settings.no_nn,
