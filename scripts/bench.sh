@@ -271,7 +271,7 @@ optimizer_default=""
 if "$hlr" run --help 2>/dev/null | grep -q -- '--optimizer'; then
   optimizer_default=$("$hlr" run --help | awk '
     /^ *--optimizer/ {inside = 1; next}
-    inside && /^ *-/ {inside = 0}
+    inside && /^ *--/ {inside = 0}
     inside && match($0, /\[default: [^]]+\]/) {print substr($0, RSTART + 10, RLENGTH - 11); exit}')
   optimizer_default=${optimizer_default:-default}
   log "hlr run has --optimizer (default: $optimizer_default): timing it against --optimizer adam"

@@ -59,8 +59,17 @@ impl Default for FastSettings {
     }
 }
 
-/// Levenberg-Marquardt damping of the `(a, k)` Newton systems, relative to each entry's data curvature.
-const DAMPING: f64 = 1e-3;
+/// Levenberg-Marquardt damping of the `(a, k)` Newton systems, relative to each entry's own data curvature.
+///
+/// The objective is flat along "a vertex's albedo along C down, its k up" (a vertex seen by one view only,
+/// or whose mirror radiance is the same in all its views, cannot tell them apart): undamped Newton follows
+/// that valley as far as the objective keeps falling, and ends lower than Adam but with more of the diffuse
+/// in the specular (paper size: RMSE×100 4.38 against Adam's 2.67). Damping as strong as the curvature
+/// halves every step along such directions, which keeps the solution near where it started along the
+/// valley, as Adam's small steps from `k = 0` do: measured at paper size (BENCHMARKS.md), 1 reaches Adam's
+/// objective 5× sooner and ends below it with a better RMSE and SSIM than Adam's (2.59 / 0.911 against
+/// 2.67 / 0.907); 0.1 is faster but worse than Adam on RMSE, 3 better on RMSE but slower.
+const DAMPING: f64 = 1.0;
 
 fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
@@ -366,9 +375,7 @@ fn albedo_specular_step(
         let free: Vec<[bool; 4]> = (0..vcount)
             .map(|v| [0, 1, 2, 3].map(|k| x[v][k] > eps || g[v][k] < 0.0))
             .collect();
-        // Levenberg-Marquardt damping of `DAMPING` times each entry's own curvature: a vertex seen by one
-        // view only, or whose mirror radiance is the same in all its views, has its k collinear with its
-        // albedo along C, a direction the data does not fix, which undamped Newton would follow far.
+        // Levenberg-Marquardt damping of `DAMPING` times each entry's own curvature (see `DAMPING`).
         let damping = |v: usize, k: usize| DAMPING * blocks[v][k][k];
         // Preconditioner: the inverse of each vertex's block restricted to its free entries.
         let inverse: Vec<Option<[[f64; 4]; 4]>> = (0..vcount)
