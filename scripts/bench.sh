@@ -7,7 +7,7 @@
 #
 #   scripts/bench.sh [--sizes paper,3000x2000,6000x4000] [--runs 5] [--big-runs 1] [--threads 1,2]
 #                    [--variants robust,paper] [--timeout 3600] [--mem-limit-gib G] [--no-criterion]
-#                    [--no-runs] [--no-append]
+#                    [--no-runs] [--no-race] [--race-only] [--no-append]
 #
 # Run `scripts/bench.sh --help` for the flags. Workspaces are cached under ${HLR_BENCH_DIR:-/tmp/hlr-bench}/<size>/
 # and reused while their synth arguments are unchanged (delete the folder to make a size again).
@@ -38,6 +38,8 @@ Options:
                      (default: 80% of MemTotal; 0: none)
   --no-criterion     skip `cargo bench -p hlr-solver`
   --no-runs          skip the workspaces and `hlr run` (criterion only)
+  --no-race          skip the stage-1 race (`--model mirror`, --optimizer adam against fast)
+  --race-only        only the workspaces and the stage-1 race (no criterion, no end-to-end table)
   --no-append        print the table only, leave BENCHMARKS.md as it is
   -h, --help         this help
 
@@ -64,6 +66,8 @@ timeout_s=3600
 mem_limit_gib=""
 do_criterion=1
 do_runs=1
+do_race=1
+do_end_to_end=1
 append=1
 cmdline="scripts/bench.sh${*:+ $*}"
 
@@ -78,6 +82,8 @@ while [ $# -gt 0 ]; do
     --mem-limit-gib) [ $# -ge 2 ] || die "--mem-limit-gib needs a value"; mem_limit_gib=$2; shift 2 ;;
     --no-criterion) do_criterion=0; shift ;;
     --no-runs) do_runs=0; shift ;;
+    --no-race) do_race=0; shift ;;
+    --race-only) do_criterion=0; do_end_to_end=0; shift ;;
     --no-append) append=0; shift ;;
     -h|--help) usage; exit 0 ;;
     *) die "unknown argument '$1' (see --help)" ;;
@@ -325,6 +331,7 @@ if [ "$do_runs" = 1 ]; then
     n=$runs
     if awk -v m="$mpx" 'BEGIN {exit !(m > 10)}'; then n=$big_runs; fi
 
+    [ "$do_end_to_end" = 1 ] || continue
     for variant in "${variant_names[@]}"; do
       for t in "${threads[@]}"; do
         for opt in "${optimizers[@]}"; do
@@ -382,7 +389,7 @@ fi
 # objective and the stage's wall time; the fast optimiser's time to first reach an objective no higher
 # (lighting.json: stages[0].history and .seconds) and where it ends; and hlr eval of both outputs.
 race_rows=()
-if [ "$do_runs" = 1 ] && [ -n "$optimizer_default" ]; then
+if [ "$do_runs" = 1 ] && [ "$do_race" = 1 ] && [ -n "$optimizer_default" ]; then
   for s in "${size_names[@]}"; do
     read -r label views width height rough <<<"$(size_spec "$s")"
     dir=$bench_dir/$label

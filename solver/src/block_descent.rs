@@ -23,13 +23,13 @@
 use rayon::prelude::*;
 
 use crate::adam::{project_chroma, StageReport};
-use crate::energy::{EnergyTerms, Params, Problem, Weights};
+use crate::energy::{dot3, EnergyTerms, Params, Problem, Weights};
 use crate::error::SolverError;
 use crate::linalg::{inverse_spd, leading_eigenvector, solve_spd};
-use crate::model::{dot9, shading_from_basis, widen, ReflectionModel};
+use crate::model::{diffuse_from_params, dot9, ReflectionModel};
 use crate::moments::{mirror_energy_and_gradient, project_off, Moments};
 use crate::reduce::{sum_over_chunks, VERTEX_CHUNK};
-use crate::sh::{sh_basis, shading_factors, SH_COUNT};
+use crate::sh::{shading_factors, SH_COUNT};
 
 /// The fast optimiser's settings.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -70,10 +70,6 @@ impl Default for FastSettings {
 /// objective 5× sooner and ends below it with a better RMSE and SSIM than Adam's (2.59 / 0.911 against
 /// 2.67 / 0.907); 0.1 is faster but worse than Adam on RMSE, 3 better on RMSE but slower.
 const DAMPING: f64 = 1.0;
-
-fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
 
 /// The constant factors of the objective's data terms: `a0 = 2/(3N)` (E0), `b0 = 2 λ_OSP / N`, each times
 /// its weight.
@@ -204,14 +200,8 @@ fn linear_factors(
 ) -> (Vec<[f64; 3]>, Vec<Vec<f64>>) {
     let c = params.chroma;
     let light = &params.light;
-    let a: Vec<[f64; 3]> = problem
-        .normals
-        .par_iter()
-        .map(|n| {
-            let s = shading_from_basis(light, &sh_basis(widen(*n)));
-            c.map(|x| x * s)
-        })
-        .collect();
+    let (shading, _) = diffuse_radiance(problem, params);
+    let a: Vec<[f64; 3]> = shading.iter().map(|&s| c.map(|x| x * s)).collect();
     let l = moments
         .views
         .iter()
@@ -522,6 +512,35 @@ fn conjugate_gradients(
     x
 }
 
+/// Per vertex the shading `s(n_v)` and the diffuse radiance `d_v = a_v ⊙ C s(n_v)` (eq. 5, 7).
+fn diffuse_radiance(problem: &Problem, params: &Params) -> (Vec<f64>, Vec<[f64; 3]>) {
+    let v = problem.vertex_count();
+    let (mut shading, mut diffuse) = (vec![0.0; v], vec![[0.0; 3]; v]);
+    diffuse_from_params(
+        &problem.normals,
+        &params.light,
+        &params.chroma,
+        &params.albedo,
+        &mut shading,
+        &mut diffuse,
+    );
+    (shading, diffuse)
+}
+
+/// Sets the albedo so that `params` (with its new `C` or `L`, whose shading is `shading`) keeps the diffuse
+/// radiance `diffuse`: `a = d / (C s)`, where `C s` is positive; elsewhere the albedo stays.
+fn keep_diffuse(params: &mut Params, diffuse: &[[f64; 3]], shading: &[f64]) {
+    let chroma = params.chroma;
+    for (v, a) in params.albedo.iter_mut().enumerate() {
+        for c in 0..3 {
+            let den = chroma[c] * shading[v];
+            if den > 1e-12 {
+                a[c] = diffuse[v][c] / den;
+            }
+        }
+    }
+}
+
 /// Block 2: the chromaticity with the diffuse radiance held (see the module documentation).
 fn chroma_step(
     problem: &Problem,
@@ -532,14 +551,7 @@ fn chroma_step(
     let n = problem.usable().max(1) as f64;
     let chroma = params.chroma;
     let light = &params.light;
-    let shading: Vec<f64> = problem
-        .normals
-        .par_iter()
-        .map(|nv| shading_from_basis(light, &sh_basis(widen(*nv))))
-        .collect();
-    let diffuse: Vec<[f64; 3]> = (0..problem.vertex_count())
-        .map(|v| [0, 1, 2].map(|c| params.albedo[v][c] * chroma[c] * shading[v]))
-        .collect();
+    let (shading, diffuse) = diffuse_radiance(problem, params);
     // Per view: β = Σ σ (G d − b), α = Σ σ (G σ), U = Σ_x (I − D)(I − D)ᵀ.
     let parts: Vec<([f64; 3], f64, [[f64; 3]; 3])> = moments
         .views
@@ -557,20 +569,15 @@ fn chroma_step(
             let mut gs = vec![[0.0; 1]; m];
             vm.apply(&d, &mut gd);
             vm.apply(&sigma, &mut gs);
-            let (mut beta, mut alpha, mut u) = ([0.0; 3], 0.0, vm.second);
+            let (mut beta, mut alpha) = ([0.0; 3], 0.0);
             for l in 0..m {
-                let (b, dl) = (vm.b[l], d[l]);
+                let b = vm.b[l];
                 for c in 0..3 {
                     beta[c] += sigma[l][0] * (gd[l][c] - b[c]);
                 }
                 alpha += sigma[l][0] * gs[l][0];
-                for r in 0..3 {
-                    for c in 0..3 {
-                        u[r][c] += -b[r] * dl[c] - dl[r] * b[c] + dl[r] * gd[l][c];
-                    }
-                }
             }
-            (beta, alpha, u)
+            (beta, alpha, vm.residual_second_moment(&d, &gd))
         })
         .collect();
     let (mut beta, mut alpha, mut u) = ([0.0; 3], 0.0, [[0.0; 3]; 3]);
@@ -607,14 +614,7 @@ fn chroma_step(
     }
     let mut out = params.clone();
     out.chroma = c_hat;
-    for (v, a) in out.albedo.iter_mut().enumerate() {
-        for c in 0..3 {
-            let den = c_hat[c] * shading[v];
-            if den.abs() > 1e-12 {
-                a[c] = diffuse[v][c] / den;
-            }
-        }
-    }
+    keep_diffuse(&mut out, &diffuse, &shading);
     if specular {
         out.k.iter_mut().for_each(|k| *k *= t);
     }
@@ -665,14 +665,7 @@ fn light_step(
     let scales = Scales::new(problem, weights);
     let chroma = params.chroma;
     let light = &params.light;
-    let shading: Vec<f64> = problem
-        .normals
-        .par_iter()
-        .map(|nv| shading_from_basis(light, &sh_basis(widen(*nv))))
-        .collect();
-    let diffuse: Vec<[f64; 3]> = (0..problem.vertex_count())
-        .map(|v| [0, 1, 2].map(|c| params.albedo[v][c] * chroma[c] * shading[v]))
-        .collect();
+    let (_, diffuse) = diffuse_radiance(problem, params);
     // Per view: the Hessian a0 Σ ⟨e_i, G e_j⟩ and gradient a0 Σ ⟨G m − b, e_i⟩ with e_li = k Y_i(ω_l) C.
     let parts: Vec<([[f64; SH_COUNT]; SH_COUNT], [f64; SH_COUNT])> = moments
         .views
@@ -751,19 +744,8 @@ fn light_step(
     }
     let mut out = params.clone();
     out.light = light;
-    let new_shading: Vec<f64> = problem
-        .normals
-        .par_iter()
-        .map(|nv| shading_from_basis(&light, &sh_basis(widen(*nv))))
-        .collect();
-    for (v, a) in out.albedo.iter_mut().enumerate() {
-        for c in 0..3 {
-            let den = chroma[c] * new_shading[v];
-            if den > 1e-9 {
-                a[c] = diffuse[v][c] / den;
-            }
-        }
-    }
+    let (new_shading, _) = diffuse_radiance(problem, &out);
+    keep_diffuse(&mut out, &diffuse, &new_shading);
     Some(out)
 }
 

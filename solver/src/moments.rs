@@ -17,7 +17,7 @@
 
 use rayon::prelude::*;
 
-use crate::energy::{vertex_terms, EnergyTerms, Params, PixelSums, Problem, Weights};
+use crate::energy::{dot3, vertex_terms, EnergyTerms, Params, PixelSums, Problem, Weights};
 use crate::model::{diffuse_from_params, dot9, vertex_mirror_direction, widen, ReflectionModel};
 use crate::sh::{sh_basis, SH_COUNT};
 
@@ -55,6 +55,22 @@ impl ViewMoments {
             }
             *o = acc;
         }
+    }
+}
+
+impl ViewMoments {
+    /// `U = Σ_x (I_x − D_x)(I_x − D_x)ᵀ = S − Σ b dᵀ − Σ d bᵀ + Σ d (G d)ᵀ` for the per-vertex diffuse
+    /// radiance `d` of the seen vertices (local order) and `gd = G d`: what E_OSP needs (eq. 22).
+    pub fn residual_second_moment(&self, d: &[[f64; 3]], gd: &[[f64; 3]]) -> [[f64; 3]; 3] {
+        let mut u = self.second;
+        for ((b, dl), gl) in self.b.iter().zip(d).zip(gd) {
+            for r in 0..3 {
+                for c in 0..3 {
+                    u[r][c] += -b[r] * dl[c] - dl[r] * b[c] + dl[r] * gl[c];
+                }
+            }
+        }
+        u
     }
 }
 
@@ -169,10 +185,6 @@ impl Moments {
     }
 }
 
-fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
 /// `P x` for `P = Id − C Cᵀ / ‖C‖²` (the identity when `C = 0`).
 pub(crate) fn project_off(chroma: [f64; 3], x: [f64; 3]) -> [f64; 3] {
     let cc = dot3(chroma, chroma);
@@ -264,19 +276,13 @@ pub fn mirror_energy_and_gradient(
             let gd: Vec<[f64; 3]> = gmd.iter().map(|x| [x[3], x[4], x[5]]).collect();
             let s = vm.second;
             let mut e0 = s[0][0] + s[1][1] + s[2][2];
-            // U = Σ_x (I − D)(I − D)ᵀ = S − Σ b dᵀ − Σ d bᵀ + Σ d (G d)ᵀ.
-            let mut u = s;
+            let u = vm.residual_second_moment(&d, &gd);
             let mut dchroma = [0.0; 3];
             let mut dlight = [0.0; SH_COUNT];
             let mut per_vertex = vec![[0.0; 4]; n];
             for l in 0..n {
-                let (bl, ml, dl) = (vm.b[l], m[l], d[l]);
+                let (bl, ml) = (vm.b[l], m[l]);
                 e0 += dot3(ml, gm[l]) - 2.0 * dot3(ml, bl);
-                for r in 0..3 {
-                    for c in 0..3 {
-                        u[r][c] += -bl[r] * dl[c] - dl[r] * bl[c] + dl[r] * gd[l][c];
-                    }
-                }
                 let rm = [0, 1, 2].map(|c| gm[l][c] - bl[c]);
                 let rd = project_off(chroma, [0, 1, 2].map(|c| gd[l][c] - bl[c]));
                 let gs = a0 * dot3(rm, chroma);
