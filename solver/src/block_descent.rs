@@ -23,11 +23,11 @@
 use rayon::prelude::*;
 
 use crate::adam::{project_chroma, StageReport};
-use crate::energy::{dot3, EnergyTerms, Params, Problem, Weights};
+use crate::energy::{diffuse_radiance, dot3, EnergyTerms, Params, Problem, Weights};
 use crate::error::SolverError;
 use crate::linalg::{inverse_spd, leading_eigenvector, solve_spd};
-use crate::model::{diffuse_from_params, dot9, ReflectionModel};
-use crate::moments::{mirror_energy_and_gradient, project_off, Moments};
+use crate::model::{dot9, ReflectionModel};
+use crate::moments::{mirror_energy_and_gradient, project_off, stacked_model_and_diffuse, Moments};
 use crate::reduce::{sum_over_chunks, VERTEX_CHUNK};
 use crate::sh::{shading_factors, SH_COUNT};
 
@@ -233,15 +233,7 @@ fn hessian_product(
                 .map(|(&v, &lv)| {
                     let (xv, av) = (x[v as usize], factor[v as usize]);
                     let d = [0, 1, 2].map(|c| av[c] * xv[c]);
-                    let s = xv[3] * lv;
-                    [
-                        d[0] + s * chroma[0],
-                        d[1] + s * chroma[1],
-                        d[2] + s * chroma[2],
-                        d[0],
-                        d[1],
-                        d[2],
-                    ]
+                    stacked_model_and_diffuse(d, xv[3] * lv, chroma)
                 })
                 .collect();
             let mut g = vec![[0.0; 6]; n];
@@ -510,21 +502,6 @@ fn conjugate_gradients(
             });
     }
     x
-}
-
-/// Per vertex the shading `s(n_v)` and the diffuse radiance `d_v = a_v ⊙ C s(n_v)` (eq. 5, 7).
-fn diffuse_radiance(problem: &Problem, params: &Params) -> (Vec<f64>, Vec<[f64; 3]>) {
-    let v = problem.vertex_count();
-    let (mut shading, mut diffuse) = (vec![0.0; v], vec![[0.0; 3]; v]);
-    diffuse_from_params(
-        &problem.normals,
-        &params.light,
-        &params.chroma,
-        &params.albedo,
-        &mut shading,
-        &mut diffuse,
-    );
-    (shading, diffuse)
 }
 
 /// Sets the albedo so that `params` (with its new `C` or `L`, whose shading is `shading`) keeps the diffuse

@@ -200,6 +200,21 @@ impl Scratch {
     }
 }
 
+/// Per vertex the shading `s(n_v)` and the diffuse radiance `d_v = a_v ⊙ C s(n_v)` (eq. 5, 7).
+pub(crate) fn diffuse_radiance(problem: &Problem, params: &Params) -> (Vec<f64>, Vec<[f64; 3]>) {
+    let v = problem.vertex_count();
+    let (mut shading, mut diffuse) = (vec![0.0; v], vec![[0.0; 3]; v]);
+    diffuse_from_params(
+        &problem.normals,
+        &params.light,
+        &params.chroma,
+        &params.albedo,
+        &mut shading,
+        &mut diffuse,
+    );
+    (shading, diffuse)
+}
+
 /// `⟨a, b⟩` of two RGB triples.
 pub(crate) fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]

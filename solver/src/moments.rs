@@ -17,8 +17,10 @@
 
 use rayon::prelude::*;
 
-use crate::energy::{dot3, vertex_terms, EnergyTerms, Params, PixelSums, Problem, Weights};
-use crate::model::{diffuse_from_params, dot9, vertex_mirror_direction, widen, ReflectionModel};
+use crate::energy::{
+    diffuse_radiance, dot3, vertex_terms, EnergyTerms, Params, PixelSums, Problem, Weights,
+};
+use crate::model::{dot9, vertex_mirror_direction, widen, ReflectionModel};
 use crate::sh::{sh_basis, SH_COUNT};
 
 /// The moments of one view: the vertices it sees (local index `l` into [`ViewMoments::vertices`]) and,
@@ -185,6 +187,19 @@ impl Moments {
     }
 }
 
+/// `[m | d]` of a vertex for one view, `m = d + σ C` (its model radiance, eq. 5 + 8) beside its diffuse
+/// radiance `d`: both go through `G` in one pass.
+pub(crate) fn stacked_model_and_diffuse(d: [f64; 3], sigma: f64, chroma: [f64; 3]) -> [f64; 6] {
+    [
+        d[0] + sigma * chroma[0],
+        d[1] + sigma * chroma[1],
+        d[2] + sigma * chroma[2],
+        d[0],
+        d[1],
+        d[2],
+    ]
+}
+
 /// `P x` for `P = Id − C Cᵀ / ‖C‖²` (the identity when `C = 0`).
 pub(crate) fn project_off(chroma: [f64; 3], x: [f64; 3]) -> [f64; 3] {
     let cc = dot3(chroma, chroma);
@@ -217,16 +232,7 @@ pub fn mirror_energy_and_gradient(
     grad: &mut Params,
 ) -> EnergyTerms {
     let vertex_count = problem.vertex_count();
-    let mut shading = vec![0.0; vertex_count];
-    let mut diffuse = vec![[0.0; 3]; vertex_count];
-    diffuse_from_params(
-        &problem.normals,
-        &params.light,
-        &params.chroma,
-        &params.albedo,
-        &mut shading,
-        &mut diffuse,
-    );
+    let (shading, diffuse) = diffuse_radiance(problem, params);
     let usable = problem.usable();
     let inv_n = if usable > 0 { 1.0 / usable as f64 } else { 0.0 };
     let a0 = weights.data * 2.0 * inv_n / 3.0;
@@ -258,16 +264,7 @@ pub fn mirror_energy_and_gradient(
             let md: Vec<[f64; 6]> = d
                 .iter()
                 .zip(&sigma)
-                .map(|(d, s)| {
-                    [
-                        d[0] + s * chroma[0],
-                        d[1] + s * chroma[1],
-                        d[2] + s * chroma[2],
-                        d[0],
-                        d[1],
-                        d[2],
-                    ]
-                })
+                .map(|(d, s)| stacked_model_and_diffuse(*d, *s, chroma))
                 .collect();
             let mut gmd = vec![[0.0; 6]; n];
             vm.apply(&md, &mut gmd);

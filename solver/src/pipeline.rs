@@ -19,11 +19,11 @@ use rayon::prelude::*;
 
 use crate::adam::{minimise, project_chroma, AdamSettings, StageReport, StopRule};
 use crate::block_descent::{minimise_mirror, FastSettings};
-use crate::energy::{EnergyTerms, Params, Problem, Weights};
+use crate::energy::{diffuse_radiance, EnergyTerms, Params, Problem, Weights};
 use crate::error::SolverError;
 use crate::model::{
-    diffuse_from_params, mirror_intensity_for_view, render3_at, shading_from_basis,
-    specular_scalar_from_mirror, widen, ReflectionModel,
+    mirror_intensity_for_view, render3_at, shading_from_basis, specular_scalar_from_mirror, widen,
+    ReflectionModel,
 };
 use crate::moments::Moments;
 use crate::raster::{raster_from_mesh, RasterOptions};
@@ -142,7 +142,9 @@ pub struct Settings {
     /// The robust variant fits stage 1 on the pixels of a `stage1_grid`-pixel grid (one in `stage1_grid²`;
     /// 1: all). There stage 1 only gives the SH light (for the albedo and `lighting.json`), the stage-2
     /// diffuse and specular come from the robust stage on every pixel, so the subset changes no output
-    /// image while making stage 1 `stage1_grid²` times cheaper. The paper variant always uses every pixel.
+    /// image while making stage 1 `stage1_grid²` times cheaper. Only with Adam: the fast optimiser works on
+    /// moments, whose cost does not grow with the pixels, and fits every pixel. The paper variant always
+    /// uses every pixel.
     pub stage1_grid: u32,
     /// Stage 1's optimiser.
     pub optimizer: Optimizer,
@@ -859,17 +861,7 @@ fn outputs(
     params: &Params,
     g: &[Vec<f32>],
 ) -> Vec<ViewSeparation> {
-    let vertex_count = problem.vertex_count();
-    let mut shading = vec![0.0; vertex_count];
-    let mut diffuse = vec![[0.0; 3]; vertex_count];
-    diffuse_from_params(
-        &problem.normals,
-        &params.light,
-        &params.chroma,
-        &params.albedo,
-        &mut shading,
-        &mut diffuse,
-    );
+    let (_, diffuse) = diffuse_radiance(problem, params);
     let chroma = project_chroma(params.chroma);
     problem
         .views
