@@ -204,6 +204,9 @@ pub fn project_chroma(c: [f64; 3]) -> [f64; 3] {
 pub struct StageReport {
     /// Which model the stage fitted.
     pub model: ReflectionModel,
+    /// How: `adam` (the paper's), `block descent` (the fast optimiser) or `robust alternation` (the robust
+    /// variant's closed forms).
+    pub optimizer: &'static str,
     /// The objective and its terms at iterations `0..=iterations` (before each step, and at the end).
     pub history: Vec<EnergyTerms>,
     /// Wall seconds from the stage's start to each entry of `history` (how fast the objective fell: what
@@ -250,6 +253,7 @@ pub fn minimise(
         if converged || state.steps() >= stop.max_iterations {
             return Ok(StageReport {
                 model,
+                optimizer: "adam",
                 history,
                 seconds,
                 iterations: state.steps(),

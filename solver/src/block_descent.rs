@@ -48,9 +48,10 @@ impl Default for FastSettings {
     fn default() -> Self {
         FastSettings {
             max_sweeps: 30,
-            // A sweep does the work of about ten Adam steps: stopping below 0.5 % per sweep is as strict
-            // as the paper's 0.1 % per step, and ends well below where Adam stops (BENCHMARKS.md).
-            tolerance: 5e-3,
+            // A sweep costs about as much as ten Adam steps (a dozen passes over the moments), and the
+            // paper's rule stops Adam when ten steps lower the objective by less than 1 %: the same 1 % per
+            // sweep. At the paper size that stops after 7 sweeps, below where Adam stops (BENCHMARKS.md).
+            tolerance: 1e-2,
             // Few CG iterations per system: the vertex blocks carry the stiff part, and the next sweep
             // refines what one system leaves (measured: 3 × 2 reaches Adam's objective soonest).
             cg_iterations: 3,
@@ -153,6 +154,7 @@ pub fn minimise_mirror(
     *params = point.params;
     Ok(StageReport {
         model: ReflectionModel::Mirror,
+        optimizer: "block descent",
         history,
         seconds,
         iterations: sweeps,

@@ -582,6 +582,7 @@ fn separate_robust(
     }
     let report = StageReport {
         model: ReflectionModel::Dichromatic,
+        optimizer: "robust alternation",
         history: result.history.clone(),
         seconds,
         iterations: settings.robust.iterations,

@@ -268,13 +268,13 @@ fn separate_multiview(
             last_model = Some(model);
             bar.set_message(format!("stage {}", model_name(model)));
         }
-        if it % 10 == 0 {
-            bar.set_message(format!(
-                "stage {} it {it} E={:.3e}",
-                model_name(model),
-                terms.total
-            ));
-        }
+        // Every iterate (indicatif limits the redraws): a fast-optimiser sweep can take seconds at full
+        // resolution, an Adam step milliseconds.
+        bar.set_message(format!(
+            "stage {} it {it} E={:.3e}",
+            model_name(model),
+            terms.total
+        ));
         bar.inc(1);
     })
     .with_context(|| format!("separating the views of {}", ws.root.display()))?;
@@ -550,6 +550,7 @@ fn report_json(
         "sh_coefficients": sep.light,
         "stages": sep.stages.iter().map(|s| json!({
             "model": format!("{:?}", s.model).to_lowercase(),
+            "optimizer": s.optimizer,
             "iterations": s.iterations,
             "converged": s.converged,
             "initial": s.history.first(),
@@ -586,9 +587,14 @@ fn summary_from(
         if let (Some(a), Some(b)) = (first, last) {
             let _ = writeln!(
                 s,
-                "stage {:<16} {:>5} iterations{}  objective {:.4e} -> {:.4e}  (E0 {:.3e}, E_NN {:.3e}, E_OSP {:.3e})",
+                "stage {:<16} {:>5} {}{}  objective {:.4e} -> {:.4e}  (E0 {:.3e}, E_NN {:.3e}, E_OSP {:.3e})",
                 model_name(st.model),
                 st.iterations,
+                match st.optimizer {
+                    "block descent" => "sweeps of block descent",
+                    "robust alternation" => "rounds of alternation",
+                    _ => "Adam iterations",
+                },
                 if st.converged { " (converged)" } else { " (iteration cap)" },
                 a.total,
                 b.total,
