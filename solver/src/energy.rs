@@ -216,9 +216,7 @@ pub(crate) fn diffuse_radiance(problem: &Problem, params: &Params) -> (Vec<f64>,
 }
 
 /// `⟨a, b⟩` of two RGB triples.
-pub(crate) fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
+pub(crate) use crate::vec3::dot as dot3;
 
 /// The objective's terms at `params`, and its gradient written into `grad` (which must have the shape of
 /// `params`: `k` per vertex for [`ReflectionModel::Mirror`], `g` per sample for

@@ -3,22 +3,7 @@
 
 use std::collections::HashMap;
 
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn unit(p: [f64; 3]) -> [f64; 3] {
-    let n = dot(p, p).sqrt();
-    p.map(|a| a / n)
-}
+use crate::vec3::{cross, dot, unit};
 
 /// A unit icosphere: the icosahedron with every triangle split in four `levels` times, faces CCW outward:
 /// `10 · 4^levels + 2` vertices, `20 · 4^levels` triangles (level 4: 2,562 vertices; 8: 1,310,720 triangles).

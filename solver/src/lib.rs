@@ -42,6 +42,8 @@ pub mod subdivide;
 #[cfg(test)]
 #[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
 mod test_scene;
+/// 3-vector arithmetic of the geometry: dot, cross and unit vectors.
+pub mod vec3;
 
 pub use error::SolverError;
 pub use pipeline::{

@@ -35,22 +35,7 @@ impl Rng {
     }
 }
 
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn unit(p: [f64; 3]) -> [f64; 3] {
-    let n = dot(p, p).sqrt();
-    p.map(|a| a / n)
-}
+use crate::vec3::{cross, dot, unit};
 
 pub use crate::icosphere::icosphere;
 

@@ -46,22 +46,7 @@ pub struct View {
     pub centre: [f64; 3],
 }
 
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn unit(p: [f64; 3]) -> [f64; 3] {
-    let n = dot(p, p).sqrt();
-    p.map(|a| a / n)
-}
+use hlr_solver::vec3::{cross, dot, unit};
 
 /// The unit icosphere of [`hlr_solver::icosphere::icosphere`]: `20 · 4^levels` triangles (level 6: 81,920;
 /// 8: 1,310,720).
