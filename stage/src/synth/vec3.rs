@@ -1,4 +1,5 @@
-//! Small 3-vector helpers on `[f64; 3]` for the synthetic scene (no linear-algebra crate needed for this).
+//! Small 3-vector helpers on `[f64; 3]` for the synthetic scene (no linear-algebra crate needed for this);
+//! dot and cross are `hlr_solver::vec3`'s.
 
 /// Component-wise sum.
 pub fn add(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -21,19 +22,8 @@ pub fn mul(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] * b[0], a[1] * b[1], a[2] * b[2]]
 }
 
-/// Dot product.
-pub fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-/// Cross product.
-pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
+/// Dot and cross product: the solver's.
+pub use hlr_solver::vec3::{cross, dot};
 
 /// Euclidean length.
 pub fn norm(a: [f64; 3]) -> f64 {
