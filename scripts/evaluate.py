@@ -6,8 +6,10 @@ Every number comes from `hlr synth`, `hlr run` and `hlr eval --json` run here; n
   Table 2: SD and RSD across views of the same.
   Table 3: ablations: full loss, mirror init only (stage 1 output), without mirror init, without OSP, without NN.
   Table 4: 2 to 12 views.
+  --cues (default variant): two more rows, the default's cross-view cue alone (`--ratio-weight 0`) and the
+  intensity ratio alone under the multi-view light (`--method shen2013 --light-chroma multiview`).
 Usage: scripts/evaluate.sh [--out DIR] [--seeds 1,2,3] [--lights warm,cool] [--ppv 4] [--views-table]
-       [--variant paper|robust] [--width W --height H]
+       [--variant paper|robust] [--cues] [--width W --height H]
 """
 
 from __future__ import annotations
@@ -75,10 +77,14 @@ def main() -> None:
     ap.add_argument("--variant", default=None, help="passed to hlr run as --variant (paper rows)")
     ap.add_argument("--ablations", action="store_true", help="Table 3")
     ap.add_argument("--views-table", action="store_true", help="Table 4")
+    ap.add_argument("--cues", action="store_true", help="rows for each cue of the default alone")
     a = ap.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
     vflag = ["--variant", a.variant] if a.variant else []
     rows = {"do-nothing (input)": [], "Ours M. (stage 1)": [], "Ours D. (stage 2)": []}
+    cross_only, ratio_only = "cross-view cue alone (--ratio-weight 0)", "intensity ratio alone (shen2013, multi-view C)"
+    if a.cues:
+        rows[cross_only], rows[ratio_only] = [], []
     abl = {"full loss": [], "mirror init only": [], "w/o mirror init": [], "w/o OSP": [], "w/o NN": []}
     chroma, times = [], []
     cases = [(int(s), l) for s in a.seeds.split(",") for l in a.lights.split(",")]
@@ -89,6 +95,9 @@ def main() -> None:
         d, rep = run(ws, "full", *vflag)
         rows["Ours M. (stage 1)"].append(m)
         rows["Ours D. (stage 2)"].append(d)
+        if a.cues:
+            rows[cross_only].append(run(ws, "cross", "--ratio-weight", "0", *vflag)[0])
+            rows[ratio_only].append(run(ws, "ratio", "--method", "shen2013", "--light-chroma", "multiview")[0])
         chroma.append(chroma_error_deg(rep, ws))
         times.append(rep["wall_s"])
         if a.ablations:

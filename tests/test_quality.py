@@ -2,8 +2,10 @@
 situation DESIGN.md says the paper's stage 2 fails in: the paper's variant reproduces the failure, and the
 default (robust) variant beats both of its stages and the input, with a smaller spread across views.
 
-The issues' full bars (RMSE at most 50% of the input's, SSIM at least 0.97) are not asserted: they are not met
-on our data (EVALUATION.md gives the figures and why); what is asserted here holds with margin."""
+The issue's RMSE bar (at most 50% of the input's) is asserted; its SSIM bar (at least 0.97) is not: on this data
+no removal reaches it, not even a perfect one that keeps the camera's noise (EVALUATION.md gives the figures).
+The default also beats its own cross-view cue alone (`--ratio-weight 0`): the intensity-ratio cue it fuses in
+is what takes the sheen every view shares."""
 
 from __future__ import annotations
 
@@ -34,12 +36,13 @@ def results(hlr, ws):
         "paper1": ["--variant", "paper", "--model", "mirror"],
         "paper2": ["--variant", "paper"],
         "robust": [],
+        "cross": ["--ratio-weight", "0"],
     }.items():
         o = ws.parent / name
         rep = json.loads(run_hlr(hlr, "run", "--workspace", ws, "--out", o, "--quiet", "--json", *flags).stdout)
         out[name] = scores(hlr, o, ws) | {"chroma": rep["chromaticity"]}
     true = json.loads((ws / "ground_truth/meta.json").read_text())["lighting"]["chromaticity"]
-    for name in ("paper1", "paper2", "robust"):
+    for name in ("paper1", "paper2", "robust", "cross"):
         est = out[name]["chroma"]
         dot = sum(a * b for a, b in zip(true, est)) / math.hypot(*true) / math.hypot(*est)
         out[name]["chroma_deg"] = math.degrees(math.acos(min(1.0, dot)))
@@ -59,8 +62,15 @@ def test_default_beats_the_paper_and_the_input(results):
     for other in ("paper1", "paper2"):
         assert r["rmse_x100"]["mean"] < results[other]["rmse_x100"]["mean"]
         assert r["ssim"]["mean"] > results[other]["ssim"]["mean"]
-    assert r["rmse_x100"]["mean"] < 0.75 * results["input"]["rmse_x100"]["mean"]
+    assert r["rmse_x100"]["mean"] <= 0.5 * results["input"]["rmse_x100"]["mean"]
     assert r["rmse_x100"]["rsd"] < results["input"]["rmse_x100"]["rsd"]
+
+
+def test_the_ratio_cue_improves_on_the_cross_view_cue_alone(results):
+    r, c = results["robust"], results["cross"]
+    assert r["rmse_x100"]["mean"] < 0.9 * c["rmse_x100"]["mean"]
+    assert r["ssim"]["mean"] > c["ssim"]["mean"]
+    assert r["rmse_x100"]["rsd"] < c["rmse_x100"]["rsd"]
 
 
 def test_default_finds_the_light_colour(results):

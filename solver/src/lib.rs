@@ -29,6 +29,8 @@ pub mod moments;
 pub mod pipeline;
 /// Per-view rasterizer: visible triangle, perspective-correct barycentric weights and depth per pixel.
 pub mod raster;
+/// The robust variant's second cue of the specular: the intensity ratio under the multi-view light colour.
+pub mod ratio_cue;
 /// Deterministic parallel sums and the ordered per-vertex scatter of per-pixel contributions.
 pub mod reduce;
 /// The default variant's stage 2: L1 prior on the specular, diffuse at pixel resolution, alternating closed forms.

@@ -27,6 +27,7 @@ use crate::model::{
 };
 use crate::moments::Moments;
 use crate::raster::{raster_from_mesh, RasterOptions};
+use crate::ratio_cue::{fused_specular, ratio_specular_from_image};
 use crate::reduce::scatter_to_vertices;
 use crate::robust::{
     chroma_from_cross_view, chroma_from_residuals, robust_separation, RobustSettings,
@@ -262,6 +263,12 @@ impl Settings {
             return bad(format!(
                 "the specular prior must be finite and ≥ 0, got {}",
                 r.prior
+            ));
+        }
+        if !(r.ratio_weight.is_finite() && (0.0..=1.0).contains(&r.ratio_weight)) {
+            return bad(format!(
+                "the weight of the intensity-ratio cue must lie in [0, 1], got {}",
+                r.ratio_weight
             ));
         }
         if !(r.huber.is_finite() && r.huber > 0.0) {
@@ -605,12 +612,31 @@ fn separate_robust(
             })
         })
         .collect();
+    let weight = rs.ratio_weight;
     let views = fine
         .views
         .iter()
         .zip(&input.views)
         .zip(&result.g)
-        .map(|((view, view_in), g)| view_output(view, view_in.image, &result.diffuse, chroma, g))
+        .enumerate()
+        .map(|(j, ((view, view_in), g))| {
+            let fused = (weight > 0.0)
+                .then(|| ratio_specular_from_image(view, view_in.image, chroma))
+                .and_then(|r| match r {
+                    Ok(ratio) => Some(fused_specular(view, g, &ratio, weight)),
+                    Err(e) => {
+                        tracing::warn!(view = j, error = %e, "the intensity-ratio cue is skipped");
+                        None
+                    }
+                });
+            view_output(
+                view,
+                view_in.image,
+                &result.diffuse,
+                chroma,
+                fused.as_deref().unwrap_or(g),
+            )
+        })
         .collect();
     Ok(Separation {
         light: params.light,
@@ -1162,11 +1188,15 @@ mod tests {
         let scene = textured_scene();
         let input: Vec<&[f32]> = scene.images.iter().map(|v| v.as_slice()).collect();
         let before = rmse_to_diffuse(&scene, &input);
-        let run = |variant: Variant| {
+        let run = |variant: Variant, ratio_weight: f64| {
             let settings = Settings {
                 variant,
                 max_iters: 300,
                 sphere_directions: 512,
+                robust: RobustSettings {
+                    ratio_weight,
+                    ..RobustSettings::default()
+                },
                 ..Settings::default()
             };
             let out = separate(&scene.input(), &settings).unwrap();
@@ -1177,11 +1207,20 @@ mod tests {
                 .collect();
             (rmse_to_diffuse(&scene, &free), out)
         };
-        let (paper, _) = run(Variant::Paper);
-        let (robust, out) = run(Variant::Robust);
+        let (paper, _) = run(Variant::Paper, 0.0);
+        let (cross, _) = run(Variant::Robust, 0.0);
+        let (robust, out) = run(Variant::Robust, RobustSettings::default().ratio_weight);
         let angle = angle_degrees(out.chroma, scene.chroma);
-        eprintln!("RMSE to the true diffuse: input {before}, paper {paper}, robust {robust}; C {angle:.2}°");
-        assert!(robust < 0.8 * before, "{robust} vs input {before}");
+        eprintln!(
+            "RMSE to the true diffuse: input {before}, paper {paper}, robust {robust} \
+             (cross-view cue alone {cross}); C {angle:.2}°"
+        );
+        // The cross-view cue alone removes most of the highlight. This scene's vertices have random colours,
+        // which the intensity-ratio cue misjudges (its clusters mix them), so the default's fusion is
+        // worse here than the cross-view cue alone (on faces it is better: tests/test_quality.py), but the
+        // gate to the cross-view support keeps it well below the input.
+        assert!(cross < 0.75 * before, "{cross} vs input {before}");
+        assert!(robust < 0.85 * before, "{robust} vs input {before}");
         assert!(robust < paper, "{robust} vs paper {paper}");
         assert!(angle < 2.0, "C off by {angle}°");
         assert_eq!(out.stages.len(), 2);

@@ -48,6 +48,9 @@ pub struct RobustSettings {
     /// before the threshold (0: none). Highlights are smooth lobes; sensor noise and the texture the mesh
     /// misregisters by a pixel or two are not, and would otherwise become specular.
     pub smoothing: f64,
+    /// Weight `w` of the intensity-ratio cue in the output's specular, `g = (1 − w) g_cross + w g_ratio`
+    /// ([`crate::ratio_cue`]; 0: the cross-view cue alone).
+    pub ratio_weight: f64,
 }
 
 impl Default for RobustSettings {
@@ -59,6 +62,7 @@ impl Default for RobustSettings {
             iterations: 6,
             huber: 0.03,
             smoothing: 1.5,
+            ratio_weight: crate::ratio_cue::DEFAULT_RATIO_WEIGHT,
         }
     }
 }
@@ -258,6 +262,39 @@ fn masked_blur(width: usize, height: usize, value: &mut [f64], weight: &mut [f64
     }
 }
 
+/// A Gaussian blur (standard deviation `sigma` pixels) of one value per sample of `view` over the view's
+/// image, normalised by the blurred coverage so that pixels without a sample neither add nor dilute
+/// (`sigma ≤ 0`: the values unchanged).
+pub(crate) fn blurred_over_samples(view: &ViewSamples, values: Vec<f64>, sigma: f64) -> Vec<f64> {
+    if sigma <= 0.0 || view.is_empty() {
+        return values;
+    }
+    // Blur only the samples' bounding box: the pixels outside it carry value and weight 0, so the
+    // result inside is the same as over the whole image (and a face is a fraction of the frame).
+    let w = view.width as usize;
+    let (mut x0, mut x1, mut y0, mut y1) = (usize::MAX, 0, usize::MAX, 0);
+    for &p in &view.pixel {
+        let (x, y) = (p as usize % w, p as usize / w);
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    let (cw, ch) = (x1 + 1 - x0, y1 + 1 - y0);
+    let crop = |p: u32| (p as usize / w - y0) * cw + (p as usize % w - x0);
+    let mut value = vec![0.0; cw * ch];
+    let mut weight = vec![0.0; cw * ch];
+    for (s, &p) in view.pixel.iter().enumerate() {
+        value[crop(p)] = values[s];
+        weight[crop(p)] = 1.0;
+    }
+    masked_blur(cw, ch, &mut value, &mut weight, sigma);
+    view.pixel
+        .iter()
+        .map(|&p| value[crop(p)] / weight[crop(p)].max(1e-12))
+        .collect()
+}
+
 /// Each sample's `g` given the per-vertex diffuse: the residual along `C`, smoothed within the view over
 /// the view's samples, soft-thresholded by `μ`.
 fn view_specular(
@@ -275,34 +312,7 @@ fn view_specular(
             (0..3).map(|k| (i[k] - dd[k]) * chroma[k]).sum()
         })
         .collect();
-    let smoothed = if settings.smoothing > 0.0 && !view.is_empty() {
-        // Blur only the samples' bounding box: the pixels outside it carry value and weight 0, so the
-        // result inside is the same as over the whole image (and a face is a fraction of the frame).
-        let w = view.width as usize;
-        let (mut x0, mut x1, mut y0, mut y1) = (usize::MAX, 0, usize::MAX, 0);
-        for &p in &view.pixel {
-            let (x, y) = (p as usize % w, p as usize / w);
-            x0 = x0.min(x);
-            x1 = x1.max(x);
-            y0 = y0.min(y);
-            y1 = y1.max(y);
-        }
-        let (cw, ch) = (x1 + 1 - x0, y1 + 1 - y0);
-        let crop = |p: u32| (p as usize / w - y0) * cw + (p as usize % w - x0);
-        let mut value = vec![0.0; cw * ch];
-        let mut weight = vec![0.0; cw * ch];
-        for (s, &p) in view.pixel.iter().enumerate() {
-            value[crop(p)] = along[s];
-            weight[crop(p)] = 1.0;
-        }
-        masked_blur(cw, ch, &mut value, &mut weight, settings.smoothing);
-        view.pixel
-            .iter()
-            .map(|&p| value[crop(p)] / weight[crop(p)].max(1e-12))
-            .collect()
-    } else {
-        along
-    };
+    let smoothed = blurred_over_samples(view, along, settings.smoothing);
     // The non-negative garrote of the L1 prior's support: zero below μ like the soft threshold, but
     // `a − μ²/a` above it, so a clear highlight is removed whole instead of being shrunk by μ everywhere.
     let mu = settings.prior;

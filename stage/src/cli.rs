@@ -254,6 +254,11 @@ pub struct RunArgs {
     /// sensor noise of a mid-tone 8-bit pixel: lower turns noise into specular, higher leaves faint sheen.
     #[arg(long, value_name = "MU", default_value_t = 0.01)]
     pub specular_prior: f64,
+    /// Robust variant: weight w of the single-image intensity-ratio cue (Shen 2013 under the multi-view
+    /// light colour) in the output's specular, `g = (1 − w) g_cross-view + w g_ratio`. 0 keeps the
+    /// cross-view cue alone; the default 0.5 is their mean (the two err on different pixels).
+    #[arg(long, value_name = "W", default_value_t = hlr_solver::ratio_cue::DEFAULT_RATIO_WEIGHT)]
+    pub ratio_weight: f64,
     /// Weight of the non-negativity term E_NN.
     #[arg(long, default_value_t = 10.0)]
     pub lambda_nn: f64,

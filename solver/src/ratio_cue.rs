@@ -1,0 +1,131 @@
+//! The robust variant's second cue of the specular: the single-image intensity ratio (Shen and Zheng 2013,
+//! [`crate::baseline::shen2013()`]) run under the multi-view estimate of the light's colour, fused with the
+//! cross-view `g` of [`crate::robust`].
+//!
+//! Why two cues: the cross-view cue sees what changes between views, so a broad sheen present in every view
+//! (a rough lobe over a ±60° arc) stays in its view-independent diffuse, and texture the rough mesh
+//! misregisters by a pixel or two leaks into its `g`. The intensity ratio sees colour instead: under a known
+//! light colour a pixel's specular is what its maximum channel holds above the ratio of its chromaticity
+//! cluster, so it finds the common sheen and ignores brightness changes of the surface's own colour; but it
+//! misjudges pixels whose colour is off their cluster's. The two err on different pixels: on the synthetic
+//! faces the correlation of their errors is 0.24-0.42, and their mean has about a fifth less squared error
+//! than the better of the two (EVALUATION.md, "Two cues of the specular"). The fusion is that mean, with
+//! a weight `w` for the ratio cue (`g = (1 − w) g_cross + w g_ratio`; 0.5 by default: the measured
+//! optimum over `w` is flat between 0.4 and 0.5).
+//!
+//! The ratio method runs on the whole view (its statistics, the mean minimum and the clusters, are those of
+//! the image, as the method is published); only the covered pixels' `g` is fused.
+
+use rayon::prelude::*;
+
+use crate::baseline::{Baseline, BaselineError};
+use crate::robust::blurred_over_samples;
+use crate::samples::{ImageRef, ViewSamples};
+
+/// The default weight of the ratio cue in the fused specular.
+pub const DEFAULT_RATIO_WEIGHT: f64 = 0.5;
+
+/// The intensity-ratio specular of every sample of `view`, along the unit `chroma`: Shen 2013 on the view's
+/// linear image balanced by `chroma`, its (light-coloured) specular projected on `chroma`.
+pub fn ratio_specular_from_image(
+    view: &ViewSamples,
+    image: ImageRef<'_>,
+    chroma: [f64; 3],
+) -> Result<Vec<f32>, BaselineError> {
+    let (_, specular, _) =
+        Baseline::Shen2013.separate(image.data, image.width, image.height, Some(chroma))?;
+    Ok(view
+        .pixel
+        .par_iter()
+        .map(|&p| {
+            let s = &specular[3 * p as usize..3 * p as usize + 3];
+            let along: f64 = (0..3).map(|k| f64::from(s[k]) * chroma[k]).sum();
+            along.max(0.0) as f32
+        })
+        .collect())
+}
+
+/// Standard deviation (pixels) of the blur that spreads the cross-view support (`g_cross > 0`) around it:
+/// the ratio cue counts within a few of these of a pixel the cross-view cue calls specular.
+pub const SUPPORT_SIGMA: f64 = 4.0;
+/// Blurred support at or above which the ratio cue has its full weight (linearly less below).
+pub const SUPPORT_FULL: f64 = 0.05;
+
+/// The fused specular of one view: `(1 − w_x) · cross + w_x · ratio`, sample by sample, with `w_x = w`
+/// near the cross-view cue's highlights and falling to 0 away from them (`w` clamped to `[0, 1]`).
+///
+/// Why the gate: the ratio method separates every pixel by its colour alone, so on a surface of many
+/// colours (its clusters then mix chromaticities) it calls half of each cluster specular, highlights or
+/// not. The cross-view cue is never fooled that way; it may miss how much of a highlight every view shares,
+/// but not where highlights are. So the ratio cue only refines the amount near where the cross-view cue
+/// finds some (within about `2·SUPPORT_SIGMA` pixels): a broad sheen is seen stronger in some views than
+/// in others, so its support is found even where every view holds part of it.
+pub fn fused_specular(view: &ViewSamples, cross: &[f32], ratio: &[f32], weight: f64) -> Vec<f32> {
+    let w = weight.clamp(0.0, 1.0);
+    let support: Vec<f64> = cross
+        .iter()
+        .map(|&g| f64::from(u8::from(g > 0.0)))
+        .collect();
+    let near = blurred_over_samples(view, support, SUPPORT_SIGMA);
+    cross
+        .iter()
+        .zip(ratio)
+        .zip(near)
+        .map(|((&c, &r), n)| {
+            let wx = (w * (n / SUPPORT_FULL).min(1.0)) as f32;
+            (1.0 - wx) * c + wx * r
+        })
+        .collect()
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
+mod tests {
+    use super::*;
+    use crate::test_scene::problem_with_random_images;
+
+    #[test]
+    fn the_ratio_cue_counts_only_near_the_cross_view_highlights() {
+        let problem = problem_with_random_images(3, 2, 1, 64);
+        let view = &problem.views[0];
+        let width = view.width as usize;
+        let xy = |s: usize| {
+            (
+                view.pixel[s] as usize % width,
+                view.pixel[s] as usize / width,
+            )
+        };
+        // One cross-view highlight: the samples within 2 px of the first sample's pixel.
+        let (hx, hy) = xy(0);
+        let cross: Vec<f32> = (0..view.len())
+            .map(|s| {
+                let (x, y) = xy(s);
+                if x.abs_diff(hx) <= 2 && y.abs_diff(hy) <= 2 {
+                    0.2
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let ratio = vec![0.1f32; view.len()];
+        // Weight 0 is the cross-view cue, whatever the ratio cue says.
+        assert_eq!(fused_specular(view, &cross, &ratio, 0.0), cross);
+        let fused = fused_specular(view, &cross, &ratio, 0.5);
+        let (mut near, mut far) = (0, 0);
+        for (s, &f) in fused.iter().enumerate() {
+            let (x, y) = xy(s);
+            let d = x.abs_diff(hx).max(y.abs_diff(hy));
+            if d <= 2 {
+                // Inside the support the weight is whole: the mean of the two cues.
+                assert!((f - 0.15).abs() < 1e-6, "{f} at {d}");
+                near += 1;
+            } else if d >= 30 {
+                // Far from it the ratio cue does not count.
+                assert_eq!(f, 0.0, "at {d}");
+                far += 1;
+            }
+            assert!((0.0..=0.2).contains(&f));
+        }
+        assert!(near > 0 && far > 0, "{near} near, {far} far");
+    }
+}
