@@ -107,6 +107,7 @@ fn energy(c: &mut Criterion) {
                     &problem,
                     chroma,
                     &settings,
+                    None,
                     &mut |_, _| {},
                 ))
             })

@@ -34,7 +34,7 @@ use crate::robust::{
 };
 use crate::samples::{subsampled, view_samples_from_raster, ImageRef, ViewSamples};
 use crate::sh::{sh_basis, SH_COUNT};
-use crate::subdivide::{levels_for_pixels_per_vertex, subdivided};
+use crate::subdivide::{levels_for_pixels_per_vertex, raster_of_subdivided, subdivided};
 
 /// Most subdivision levels the robust variant uses (4 multiplies the vertices by 256).
 pub const MAX_LEVELS: u32 = 4;
@@ -556,6 +556,7 @@ fn separate_robust(
         &fine_mesh.vertices,
         &fine_mesh.faces,
         fine_normals,
+        Some((input.vertices, input.faces, levels)),
         settings,
     )?;
     drop(fine_mesh);
@@ -571,28 +572,36 @@ fn separate_robust(
     let mut chroma = chroma;
     let started = std::time::Instant::now();
     let mut seconds = Vec::new();
+    // Every pass's rounds in order (the report's history and seconds run over all of them).
     let mut on_round = |i: usize, t: &EnergyTerms| {
-        if i == 0 {
-            seconds.clear();
-        }
         seconds.push(started.elapsed().as_secs_f64());
         on_iteration(ReflectionModel::Dichromatic, i, t)
     };
-    let mut result = robust_separation(&fine, chroma, &rs, &mut on_round);
+    let mut result = robust_separation(&fine, chroma, &rs, None, &mut on_round);
+    let mut history = std::mem::take(&mut result.history);
+    let mut rounds = rs.iterations;
     for _ in 1..CHROMA_PASSES {
         let Some(c) = chroma_from_residuals(&fine, &result.diffuse, &result.g, CHROMA_FRACTION)
         else {
             break;
         };
         chroma = c;
-        result = robust_separation(&fine, chroma, &rs, &mut on_round);
+        // The light's colour moved by a degree or so: the previous diffuse is already near the new
+        // minimum, so fewer rounds from it reach it (the objective settles within 4 rounds from the mean).
+        let warm = RobustSettings {
+            iterations: rs.iterations.div_ceil(2),
+            ..rs
+        };
+        result = robust_separation(&fine, chroma, &warm, Some(&result.diffuse), &mut on_round);
+        history.append(&mut result.history);
+        rounds += warm.iterations;
     }
     let report = StageReport {
         model: ReflectionModel::Dichromatic,
         optimizer: "robust alternation",
-        history: result.history.clone(),
+        history,
         seconds,
-        iterations: settings.robust.iterations,
+        iterations: rounds,
         converged: true,
     };
     log_stage(&report);
@@ -702,19 +711,26 @@ fn problem_from_input(input: &SceneInput<'_>, settings: &Settings) -> Result<Pro
         )));
     }
     let normals = unit_normals(input.vertices, input.faces, input.normals);
-    problem_from_mesh(input, input.vertices, input.faces, normals, settings)
+    problem_from_mesh(input, input.vertices, input.faces, normals, None, settings)
 }
 
+/// A mesh's vertices and faces and how many times it was subdivided into the one a problem is built on.
+type CoarseMesh<'a> = (&'a [[f32; 3]], &'a [[u32; 3]], u32);
+
 /// Rasterizes every view of `input` against the mesh `vertices`, `faces` (checked by the caller) and keeps
-/// its usable pixels.
+/// its usable pixels. With `coarse = Some((vertices, faces, levels))` the mesh is that one subdivided
+/// `levels` times: the coarse mesh is rasterized and each raster moved to the fine triangles
+/// ([`raster_of_subdivided`]), the same raster for a fraction of the work.
 fn problem_from_mesh(
     input: &SceneInput<'_>,
     vertices: &[[f32; 3]],
     faces: &[[u32; 3]],
     normals: Vec<[f32; 3]>,
+    coarse: Option<CoarseMesh<'_>>,
     settings: &Settings,
 ) -> Result<Problem, SolverError> {
     let vertex_count = vertices.len();
+    let (raster_vertices, raster_faces, levels) = coarse.unwrap_or((vertices, faces, 0));
     let mut views = Vec::with_capacity(input.views.len());
     for (j, view) in input.views.iter().enumerate() {
         let pose = view.cam_from_world;
@@ -722,10 +738,11 @@ fn problem_from_mesh(
             view.camera,
             &pose.rotation_matrix(),
             &pose.translation,
-            vertices,
-            faces,
+            raster_vertices,
+            raster_faces,
             &settings.raster,
         )
+        .map(|r| raster_of_subdivided(r, levels))
         .map_err(|cause| SolverError::Raster {
             view: j,
             name: view.name.to_string(),

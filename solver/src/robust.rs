@@ -295,31 +295,66 @@ pub(crate) fn blurred_over_samples(view: &ViewSamples, values: Vec<f64>, sigma: 
         .collect()
 }
 
-/// Each sample's `g` given the per-vertex diffuse: the residual along `C`, smoothed within the view over
-/// the view's samples, soft-thresholded by `μ`.
-fn view_specular(
+/// One view's half of a round at a per-vertex diffuse: each sample's `g` and Huber weight, and the view's
+/// share of the objective.
+struct ViewRound {
+    /// `g` per sample: the residual along `C`, smoothed within the view, through the garrote of `μ`.
+    g: Vec<f64>,
+    /// The Huber weight of each sample's residual `I − D − g C` (for the next diffuse).
+    weight: Vec<f64>,
+    /// Sum over the samples of the Huber loss of that residual.
+    loss: f64,
+    /// Sum over the samples of `g`.
+    g_sum: f64,
+}
+
+/// [`ViewRound`] for `view` at `diffuse`: the residual `I − D` is rendered once and gives `g`, the
+/// weights and the loss (the diffuse update then needs no rendering: it averages `I − g C`).
+fn view_round(
     view: &ViewSamples,
     diffuse: &[[f64; 3]],
     chroma: [f64; 3],
     settings: &RobustSettings,
-) -> Vec<f64> {
-    let along: Vec<f64> = (0..view.len())
+) -> ViewRound {
+    let residual: Vec<[f64; 3]> = (0..view.len())
         .into_par_iter()
         .with_min_len(4096)
         .map(|s| {
             let i = view.rgb[s].map(f64::from);
             let dd = render3(view, s, diffuse);
-            (0..3).map(|k| (i[k] - dd[k]) * chroma[k]).sum()
+            [0, 1, 2].map(|k| i[k] - dd[k])
         })
+        .collect();
+    let along: Vec<f64> = residual
+        .par_iter()
+        .with_min_len(4096)
+        .map(|r| (0..3).map(|k| r[k] * chroma[k]).sum())
         .collect();
     let smoothed = blurred_over_samples(view, along, settings.smoothing);
     // The non-negative garrote of the L1 prior's support: zero below μ like the soft threshold, but
     // `a − μ²/a` above it, so a clear highlight is removed whole instead of being shrunk by μ everywhere.
     let mu = settings.prior;
-    smoothed
+    let g: Vec<f64> = smoothed
         .into_iter()
         .map(|a| if a > mu { a - mu * mu / a } else { 0.0 })
-        .collect()
+        .collect();
+    let delta = settings.huber;
+    let (weight, losses): (Vec<f64>, Vec<f64>) = residual
+        .par_iter()
+        .zip(&g)
+        .with_min_len(4096)
+        .map(|(r, &gs)| {
+            let e = [0, 1, 2].map(|k| r[k] - gs * chroma[k]);
+            let len = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+            (huber_weight(len, delta), huber_loss(len, delta))
+        })
+        .unzip();
+    ViewRound {
+        loss: losses.iter().sum(),
+        g_sum: g.iter().sum(),
+        g,
+        weight,
+    }
 }
 
 /// The light's chromaticity re-estimated from a separation: the normalised sum of the residuals `I − D` of
@@ -354,15 +389,16 @@ pub fn chroma_from_residuals(
     (len > 0.0 && len.is_finite()).then(|| sum.map(|x| x / len))
 }
 
-/// Runs the alternation (see the module documentation) for a unit chromaticity `chroma`.
+/// Runs the alternation (see the module documentation) for a unit chromaticity `chroma`, from the mean of
+/// every vertex's observations or from the diffuse `start` (one per vertex).
 pub fn robust_separation(
     problem: &Problem,
     chroma: [f64; 3],
     settings: &RobustSettings,
+    start: Option<&[[f64; 3]]>,
     on_round: &mut dyn FnMut(usize, &EnergyTerms),
 ) -> RobustResult {
     let mu = settings.prior;
-    let delta = settings.huber;
     let total = problem.usable().max(1) as f64;
     let all = vertex_means(problem, |_, v, s| (v.rgb[s].map(f64::from), 1.0));
     let global = {
@@ -374,29 +410,23 @@ pub fn robust_separation(
         });
         [0, 1, 2].map(|k| s[k] / s[3].max(1e-9))
     };
-    let mut diffuse = normalised(&all, global);
+    let mut diffuse = match start {
+        Some(d) if d.len() == problem.vertex_count() => d.to_vec(),
+        _ => normalised(&all, global),
+    };
     let mut history = Vec::with_capacity(settings.iterations + 1);
 
-    // The terms at the current diffuse and specular.
-    let terms_at = |diffuse: &[[f64; 3]], g: &[Vec<f64>]| -> EnergyTerms {
-        let (mut data, mut prior) = (0.0, 0.0);
-        for (view, g) in problem.views.iter().zip(g) {
-            let (d, p) = (0..view.len())
-                .into_par_iter()
-                .with_min_len(4096)
-                .map(|s| {
-                    let i = view.rgb[s].map(f64::from);
-                    let dd = render3(view, s, diffuse);
-                    let e = [0, 1, 2].map(|k| i[k] - dd[k] - g[s] * chroma[k]);
-                    let len = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
-                    (huber_loss(len, delta), g[s])
-                })
-                .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
-            data += d;
-            prior += p;
-        }
-        let data = data / total;
-        let nn = 2.0 * mu * prior / total;
+    // A round's first half at a diffuse: every view's g, Huber weights and objective terms.
+    let rounds_at = |diffuse: &[[f64; 3]]| -> Vec<ViewRound> {
+        problem
+            .views
+            .iter()
+            .map(|view| view_round(view, diffuse, chroma, settings))
+            .collect()
+    };
+    let terms_of = |rounds: &[ViewRound]| -> EnergyTerms {
+        let data = rounds.iter().map(|r| r.loss).sum::<f64>() / total;
+        let nn = 2.0 * mu * rounds.iter().map(|r| r.g_sum).sum::<f64>() / total;
         EnergyTerms {
             total: data + nn,
             data,
@@ -404,37 +434,25 @@ pub fn robust_separation(
             osp: 0.0,
         }
     };
-    let specular_at = |diffuse: &[[f64; 3]]| -> Vec<Vec<f64>> {
-        problem
-            .views
-            .iter()
-            .map(|view| view_specular(view, diffuse, chroma, settings))
-            .collect()
-    };
 
-    let mut g = specular_at(&diffuse);
+    let mut rounds = rounds_at(&diffuse);
     for round in 0..settings.iterations {
-        let terms = terms_at(&diffuse, &g);
+        let terms = terms_of(&rounds);
         on_round(round, &terms);
         history.push(terms);
-        let (current, gs) = (&diffuse, &g);
+        let current = &rounds;
         let sums = vertex_means(problem, |j, view, s| {
             let i = view.rgb[s].map(f64::from);
-            let dd = render3(view, s, current);
-            let gj = gs[j][s];
-            let e = [0, 1, 2].map(|k| i[k] - dd[k] - gj * chroma[k]);
-            let len = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
-            (
-                [0, 1, 2].map(|k| i[k] - gj * chroma[k]),
-                huber_weight(len, delta),
-            )
+            let (gj, w) = (current[j].g[s], current[j].weight[s]);
+            ([0, 1, 2].map(|k| i[k] - gj * chroma[k]), w)
         });
         diffuse = normalised(&sums, global);
-        g = specular_at(&diffuse);
+        rounds = rounds_at(&diffuse);
     }
-    let terms = terms_at(&diffuse, &g);
+    let terms = terms_of(&rounds);
     on_round(settings.iterations, &terms);
     history.push(terms);
+    let g: Vec<Vec<f64>> = rounds.into_iter().map(|r| r.g).collect();
     let g = g
         .into_iter()
         .map(|v| v.into_iter().map(|x| x as f32).collect())

@@ -10,6 +10,10 @@
 
 use std::collections::HashMap;
 
+use rayon::prelude::*;
+
+use crate::raster::{Raster, NO_HIT};
+
 /// A mesh with optional per-vertex normals and colours (the solver's view of `colmap_io::Mesh`).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct SubdividedMesh {
@@ -115,6 +119,55 @@ pub fn subdivided(
     Ok(mesh)
 }
 
+/// Which of the four triangles of one level of [`subdivided_once`] holds the point with weights
+/// `(1 − w1 − w2, w1, w2)` in the input triangle, and its weights there (vertices 1 and 2, as [`Raster`]
+/// stores them). Face `t` becomes faces `4t..4t + 4`: the corners at vertices 0, 1, 2, then the centre.
+///
+/// Exact, not a resampling: the four triangles tile the input triangle's plane, and the map between
+/// barycentric weights is affine, so perspective-correct weights stay perspective-correct.
+///
+/// ```
+/// use hlr_solver::subdivide::fine_triangle_from_coarse;
+/// // The centroid lies in the centre triangle, at its centroid.
+/// let (t, w) = fine_triangle_from_coarse(5, [1.0 / 3.0, 1.0 / 3.0]);
+/// assert_eq!(t, 23);
+/// assert!((w[0] - 1.0 / 3.0).abs() < 1e-6 && (w[1] - 1.0 / 3.0).abs() < 1e-6);
+/// ```
+pub fn fine_triangle_from_coarse(tri: u32, bary: [f32; 2]) -> (u32, [f32; 2]) {
+    let [w1, w2] = bary;
+    let w0 = 1.0 - w1 - w2;
+    let base = 4 * tri;
+    if w0 >= 0.5 {
+        (base, [2.0 * w1, 2.0 * w2])
+    } else if w1 >= 0.5 {
+        (base + 1, [2.0 * w1 - 1.0, 2.0 * w2])
+    } else if w2 >= 0.5 {
+        (base + 2, [2.0 * w1, 2.0 * w2 - 1.0])
+    } else {
+        (base + 3, [1.0 - 2.0 * w0, 1.0 - 2.0 * w1])
+    }
+}
+
+/// The raster of the mesh subdivided `levels` times, from the raster of the input mesh: every covered
+/// pixel moves to the fine triangle that holds its point ([`fine_triangle_from_coarse`], once per level).
+/// Subdivision does not move the surface, so visibility and depth are the input's; this costs a pass over
+/// the pixels instead of rasterizing `4^levels` times as many triangles.
+pub fn raster_of_subdivided(mut raster: Raster, levels: u32) -> Raster {
+    raster
+        .tri
+        .par_iter_mut()
+        .zip(raster.bary.par_iter_mut())
+        .for_each(|(t, w)| {
+            if *t == NO_HIT {
+                return;
+            }
+            for _ in 0..levels {
+                (*t, *w) = fine_triangle_from_coarse(*t, *w);
+            }
+        });
+    raster
+}
+
 /// The number of subdivision levels that brings `pixels_per_vertex` covered pixels per vertex closest to one
 /// (each level multiplies the vertex count by about four), capped at `max_levels`.
 pub fn levels_for_pixels_per_vertex(pixels_per_vertex: f64, max_levels: u32) -> u32 {
@@ -193,6 +246,77 @@ mod tests {
         assert_eq!(levels_for_pixels_per_vertex(0.5, 4), 0);
         assert_eq!(levels_for_pixels_per_vertex(f64::NAN, 4), 0);
         assert_eq!(levels_for_pixels_per_vertex(1e9, 3), 3);
+    }
+
+    #[test]
+    fn the_derived_raster_is_the_raster_of_the_subdivided_mesh() {
+        use crate::raster::{raster_from_mesh, RasterOptions};
+        use crate::test_scene::{look_at, pinhole};
+        let (v, f) = icosphere(2);
+        let camera = pinhole(1, 96, 120.0);
+        let pose = look_at([0.3, -0.4, 3.2], [0.0; 3]);
+        let raster = |v: &[[f32; 3]], f: &[[u32; 3]]| {
+            raster_from_mesh(
+                &camera,
+                &pose.rotation_matrix(),
+                &pose.translation,
+                v,
+                f,
+                &RasterOptions::default(),
+            )
+            .unwrap()
+        };
+        let coarse = raster(&v, &f);
+        for levels in 1..=2 {
+            let fine_mesh = subdivided(&v, &f, None, None, levels).unwrap();
+            let direct = raster(&fine_mesh.vertices, &fine_mesh.faces);
+            let derived = raster_of_subdivided(coarse.clone(), levels);
+            assert_eq!(derived.depth, coarse.depth);
+            assert_eq!(derived.coverage(), coarse.coverage());
+            let (mut same, mut covered) = (0, 0);
+            for p in 0..derived.tri.len() {
+                if derived.tri[p] == NO_HIT {
+                    continue;
+                }
+                covered += 1;
+                // The derived weights reproduce the pixel's surface point on the fine triangle.
+                let point = |mesh: &[[f32; 3]], face: [u32; 3], w: [f32; 2]| {
+                    let w = [1.0 - w[0] - w[1], w[0], w[1]];
+                    [0, 1, 2].map(|k| {
+                        (0..3)
+                            .map(|t| w[t] * mesh[face[t] as usize][k])
+                            .sum::<f32>()
+                    })
+                };
+                let fine = point(
+                    &fine_mesh.vertices,
+                    fine_mesh.faces[derived.tri[p] as usize],
+                    derived.bary[p],
+                );
+                let orig = point(&v, f[coarse.tri[p] as usize], coarse.bary[p]);
+                for k in 0..3 {
+                    assert!(
+                        (fine[k] - orig[k]).abs() < 1e-5,
+                        "pixel {p}: {fine:?} vs {orig:?}"
+                    );
+                }
+                let w = derived.bary[p];
+                assert!(
+                    w[0] >= -1e-5 && w[1] >= -1e-5 && w[0] + w[1] <= 1.0 + 1e-5,
+                    "{w:?}"
+                );
+                // The rasterizer run on the fine mesh picks the same triangle but on shared edges, where
+                // either of two is right.
+                if direct.tri[p] == derived.tri[p] {
+                    same += 1;
+                }
+            }
+            assert!(covered > 1000);
+            assert!(
+                same as f64 > 0.97 * covered as f64,
+                "{same} of {covered} at {levels} levels"
+            );
+        }
     }
 
     proptest! {
