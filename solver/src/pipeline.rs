@@ -551,7 +551,7 @@ fn separate_robust(
     let fine_mesh = subdivided(input.vertices, input.faces, Some(&normals), None, levels)
         .map_err(SolverError::Mesh)?;
     let fine_normals = fine_mesh.normals.clone().unwrap_or_default();
-    let fine = problem_from_mesh(
+    let mut fine = problem_from_mesh(
         input,
         &fine_mesh.vertices,
         &fine_mesh.faces,
@@ -622,13 +622,16 @@ fn separate_robust(
         })
         .collect();
     let weight = rs.ratio_weight;
-    let views = fine
-        .views
-        .iter()
+    // Each view's samples and g are dropped once its images are made: at full resolution the fine problem
+    // is gigabytes, and the outputs grow while it shrinks.
+    let fine_views = std::mem::take(&mut fine.views);
+    let views = fine_views
+        .into_iter()
         .zip(&input.views)
-        .zip(&result.g)
+        .zip(std::mem::take(&mut result.g))
         .enumerate()
         .map(|(j, ((view, view_in), g))| {
+            let (view, g) = (&view, &g[..]);
             let fused = (weight > 0.0)
                 .then(|| ratio_specular_from_image(view, view_in.image, chroma))
                 .and_then(|r| match r {
