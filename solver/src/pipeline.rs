@@ -30,7 +30,7 @@ use crate::raster::{raster_from_mesh, RasterOptions};
 use crate::ratio_cue::{fused_specular, ratio_specular_from_image};
 use crate::reduce::scatter_to_vertices;
 use crate::robust::{
-    chroma_from_cross_view, chroma_from_residuals, robust_separation, RobustSettings,
+    chroma_from_cross_view, chroma_from_residuals, robust_separation, RobustResult, RobustSettings,
 };
 use crate::samples::{subsampled, view_samples_from_raster, ImageRef, ViewSamples};
 use crate::sh::{sh_basis, SH_COUNT};
@@ -41,6 +41,11 @@ pub const MAX_LEVELS: u32 = 4;
 
 /// Share of the largest cross-view differences the chromaticity is estimated from.
 const CHROMA_FRACTION: f64 = 0.01;
+
+/// Up to this many usable pixels stage 1 and the robust stage 2 run side by side (paper size: 5.0 → 3.6 s
+/// at 2 threads). Above it they run one after the other: stage 1 is then a small part of the time, and
+/// holding its problem beside the fine one costs memory (12 × 3000×2000: +0.5 GB for no measurable gain).
+const SIDE_BY_SIDE_SAMPLES: usize = 4_000_000;
 
 /// Robust solves: the first with C from cross-view differences, the next with C re-estimated from the
 /// residuals of the clearest specular pixels (0.6° from the truth instead of 2.7° on the synthetic heads).
@@ -354,7 +359,7 @@ pub fn separate(input: &SceneInput<'_>, settings: &Settings) -> Result<Separatio
 pub fn separate_with_progress(
     input: &SceneInput<'_>,
     settings: &Settings,
-    on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
+    on_iteration: &mut (dyn FnMut(ReflectionModel, usize, &EnergyTerms) + Send),
 ) -> Result<Separation, SolverError> {
     settings.validate()?;
     let robust =
@@ -396,6 +401,63 @@ pub fn separate_with_progress(
         k: vec![0.0; vertex_count],
         g: Vec::new(),
     };
+    let side_by_side = problem.usable() <= SIDE_BY_SIDE_SAMPLES;
+    if let (Some(levels), true, Optimizer::Fast, true) =
+        (levels, run_mirror, optimizer, side_by_side)
+    {
+        // The robust stage takes nothing from stage 1 but the light for the albedo (and its chromaticity
+        // where the views give none), so the two run side by side: each keeps the cores the other leaves.
+        tracing::info!(
+            vertices = vertex_count,
+            pixels = problem.usable(),
+            "stage 1: mirror model, beside the robust stage 2"
+        );
+        let normals = problem.normals.clone();
+        let progress = std::sync::Mutex::new(on_iteration);
+        let report = |m: ReflectionModel, i: usize, t: &EnergyTerms| {
+            let mut f = progress
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            (*f)(m, i, t)
+        };
+        let (first, second) = rayon::join(
+            || {
+                let report = stage_one_fast(
+                    &problem,
+                    input.faces,
+                    &mut params,
+                    weights,
+                    settings.fast,
+                    &mut |m, i, t| report(m, i, t),
+                );
+                report.map(|r| (params, r))
+            },
+            || {
+                robust_stage(input, settings, levels, &normals, None, &mut |m, i, t| {
+                    report(m, i, t)
+                })
+            },
+        );
+        drop(problem);
+        let (params, report1) = first?;
+        log_stage(&report1);
+        stages.push(report1);
+        let second = match second? {
+            Some(stage) => stage,
+            None => robust_stage(
+                input,
+                settings,
+                levels,
+                &normals,
+                Some(project_chroma(params.chroma)),
+                &mut |m, i, t| report(m, i, t),
+            )?
+            .ok_or(SolverError::NotSeen)?,
+        };
+        return Ok(separation_from_robust(
+            input, settings, &normals, params, stages, second,
+        ));
+    }
     if run_mirror {
         tracing::info!(
             vertices = vertex_count,
@@ -412,31 +474,14 @@ pub fn separate_with_progress(
                 stop,
                 on_iteration,
             )?,
-            Optimizer::Fast => {
-                let started = std::time::Instant::now();
-                let moments = Moments::from_problem(&problem, input.faces);
-                tracing::info!(
-                    seconds = started.elapsed().as_secs_f64(),
-                    edges = moments.views.iter().map(|v| v.col.len()).sum::<usize>(),
-                    "stage 1: moments gathered"
-                );
-                let mut report = minimise_mirror(
-                    &problem,
-                    &moments,
-                    &mut params,
-                    weights,
-                    settings.fast,
-                    on_iteration,
-                )?;
-                // The stage's clock starts before the moments, as Adam's starts at its first pass.
-                let gathered =
-                    started.elapsed().as_secs_f64() - report.seconds.last().copied().unwrap_or(0.0);
-                report
-                    .seconds
-                    .iter_mut()
-                    .for_each(|s| *s += gathered.max(0.0));
-                report
-            }
+            Optimizer::Fast => stage_one_fast(
+                &problem,
+                input.faces,
+                &mut params,
+                weights,
+                settings.fast,
+                on_iteration,
+            )?,
         };
         log_stage(&report);
         stages.push(report);
@@ -445,15 +490,18 @@ pub fn separate_with_progress(
     if let Some(levels) = levels {
         let normals = std::mem::take(&mut problem.normals);
         drop(problem);
-        return separate_robust(
+        let stage = robust_stage(
             input,
             settings,
             levels,
-            normals,
-            params,
-            stages,
+            &normals,
+            Some(project_chroma(params.chroma)),
             on_iteration,
-        );
+        )?
+        .ok_or(SolverError::NotSeen)?;
+        return Ok(separation_from_robust(
+            input, settings, &normals, params, stages, stage,
+        ));
     }
 
     // The mirror specular per vertex and view, rendered into the views (stage 2's initial g, or the
@@ -536,22 +584,55 @@ fn robust_levels(coarse: &Problem, resolution: DiffuseResolution) -> u32 {
     }
 }
 
-/// The robust variant's stage 2 (see [`crate::robust`]) after stage 1 ran on the input mesh (whose unit
-/// normals are `normals`), on a mesh subdivided `levels` times.
-fn separate_robust(
+/// Stage 1 by the fast optimiser: the moments of `problem`, then block descent from `params`.
+fn stage_one_fast(
+    problem: &Problem,
+    faces: &[[u32; 3]],
+    params: &mut Params,
+    weights: Weights,
+    settings: FastSettings,
+    on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
+) -> Result<StageReport, SolverError> {
+    let started = std::time::Instant::now();
+    let moments = Moments::from_problem(problem, faces);
+    tracing::info!(
+        seconds = started.elapsed().as_secs_f64(),
+        edges = moments.views.iter().map(|v| v.col.len()).sum::<usize>(),
+        "stage 1: moments gathered"
+    );
+    let mut report = minimise_mirror(problem, &moments, params, weights, settings, on_iteration)?;
+    // The stage's clock starts before the moments, as Adam's starts at its first pass.
+    let gathered = started.elapsed().as_secs_f64() - report.seconds.last().copied().unwrap_or(0.0);
+    report
+        .seconds
+        .iter_mut()
+        .for_each(|s| *s += gathered.max(0.0));
+    Ok(report)
+}
+
+/// What the robust stage 2 found, before the light of stage 1 turns its diffuse into albedo.
+struct RobustStage {
+    fine: Problem,
+    result: RobustResult,
+    chroma: [f64; 3],
+    report: StageReport,
+}
+
+/// The robust variant's stage 2 (see [`crate::robust`]) on the input mesh (whose unit normals are
+/// `normals`) subdivided `levels` times. The light's chromaticity comes from the views' cross-view
+/// differences, else `fallback` (stage 1's); `None` when there is neither.
+fn robust_stage(
     input: &SceneInput<'_>,
     settings: &Settings,
     levels: u32,
-    normals: Vec<[f32; 3]>,
-    mut params: Params,
-    mut stages: Vec<StageReport>,
+    normals: &[[f32; 3]],
+    fallback: Option<[f64; 3]>,
     on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
-) -> Result<Separation, SolverError> {
-    let coarse_count = normals.len();
-    let fine_mesh = subdivided(input.vertices, input.faces, Some(&normals), None, levels)
+) -> Result<Option<RobustStage>, SolverError> {
+    let fine_mesh = subdivided(input.vertices, input.faces, Some(normals), None, levels)
         .map_err(SolverError::Mesh)?;
     let fine_normals = fine_mesh.normals.clone().unwrap_or_default();
-    let mut fine = problem_from_mesh(
+    let fine = problem_from_mesh(
         input,
         &fine_mesh.vertices,
         &fine_mesh.faces,
@@ -560,8 +641,9 @@ fn separate_robust(
         settings,
     )?;
     drop(fine_mesh);
-    let chroma = chroma_from_cross_view(&fine, CHROMA_FRACTION)
-        .unwrap_or_else(|| project_chroma(params.chroma));
+    let Some(chroma) = chroma_from_cross_view(&fine, CHROMA_FRACTION).or(fallback) else {
+        return Ok(None);
+    };
     tracing::info!(
         levels,
         vertices = fine.vertex_count(),
@@ -604,10 +686,33 @@ fn separate_robust(
         iterations: rounds,
         converged: true,
     };
+    Ok(Some(RobustStage {
+        fine,
+        result,
+        chroma,
+        report,
+    }))
+}
+
+/// The separation from the robust stage 2 and stage 1's `params` (its light makes the albedo).
+fn separation_from_robust(
+    input: &SceneInput<'_>,
+    settings: &Settings,
+    normals: &[[f32; 3]],
+    mut params: Params,
+    mut stages: Vec<StageReport>,
+    stage: RobustStage,
+) -> Separation {
+    let RobustStage {
+        mut fine,
+        mut result,
+        chroma,
+        report,
+    } = stage;
     log_stage(&report);
     stages.push(report);
     // The coarse vertices keep their ids in the subdivided mesh: their albedo is d_v / (C s(n_v)).
-    let albedo = (0..coarse_count)
+    let albedo = (0..normals.len())
         .map(|v| {
             let s = shading_from_basis(&params.light, &sh_basis(widen(normals[v])));
             let d = result.diffuse[v];
@@ -621,7 +726,7 @@ fn separate_robust(
             })
         })
         .collect();
-    let weight = rs.ratio_weight;
+    let weight = settings.robust.ratio_weight;
     // Each view's samples and g are dropped once its images are made: at full resolution the fine problem
     // is gigabytes, and the outputs grow while it shrinks.
     let fine_views = std::mem::take(&mut fine.views);
@@ -650,14 +755,14 @@ fn separate_robust(
             )
         })
         .collect();
-    Ok(Separation {
+    Separation {
         light: params.light,
         chroma,
         albedo,
         k: std::mem::take(&mut params.k),
         views,
         stages,
-    })
+    }
 }
 
 fn log_stage(report: &StageReport) {
@@ -1281,6 +1386,31 @@ mod tests {
             .sqrt();
         let norm: f64 = full.light.iter().map(|a| a * a).sum::<f64>().sqrt();
         assert!(dl < 0.1 * norm, "light moved by {dl} of {norm}");
+    }
+
+    #[test]
+    fn one_view_takes_the_light_colour_from_stage_one() {
+        // No vertex is seen twice, so there are no cross-view differences: the robust stage, which runs
+        // beside stage 1, waits for stage 1's chromaticity and runs with it.
+        let scene = model_scene(2, 1, 48);
+        let settings = Settings {
+            sphere_directions: 256,
+            ..Settings::default()
+        };
+        let out = separate(&scene.input(), &settings).unwrap();
+        assert_eq!(out.stages.len(), 2);
+        assert_eq!(out.stages[1].optimizer, "robust alternation");
+        let norm = out.chroma.iter().map(|c| c * c).sum::<f64>().sqrt();
+        assert!((norm - 1.0).abs() < 1e-9 && out.chroma.iter().all(|&c| c >= 0.0));
+        // One view is all stage 1 has to go on (12.6° off here); the robust stage refines it from its
+        // residuals but cannot do much better without a second view.
+        let angle = angle_degrees(out.chroma, scene.chroma);
+        assert!(angle < 20.0, "C off by {angle}°");
+        assert!(out.views[0].usable > 0);
+        assert!(out.views[0]
+            .specular
+            .iter()
+            .all(|g| g.is_finite() && *g >= 0.0));
     }
 
     #[test]
