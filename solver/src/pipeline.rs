@@ -422,15 +422,15 @@ pub fn separate_with_progress(
         };
         let (first, second) = rayon::join(
             || {
-                let report = stage_one_fast(
+                stage_one_fast(
                     &problem,
                     input.faces,
                     &mut params,
                     weights,
                     settings.fast,
                     &mut |m, i, t| report(m, i, t),
-                );
-                report.map(|r| (params, r))
+                )
+                .map(|stage| (params, stage))
             },
             || {
                 robust_stage(input, settings, levels, &normals, None, &mut |m, i, t| {
