@@ -227,38 +227,58 @@ pub fn chroma_from_cross_view(problem: &Problem, fraction: f64) -> Option<[f64; 
     (len > 0.0 && len.is_finite()).then(|| sum.map(|x| x / len))
 }
 
-/// A normalised Gaussian blur of `value` over the pixels where `weight > 0` (separable, radius 3σ).
+/// The taps of a Gaussian of standard deviation `sigma`, unnormalised, radius `⌈3σ⌉` (index `radius` is the
+/// centre).
+fn gaussian_taps(sigma: f64) -> (usize, Vec<f64>) {
+    let radius = (3.0 * sigma).ceil() as usize;
+    let taps = (0..=2 * radius)
+        .map(|i| (-0.5 * ((i as f64 - radius as f64) / sigma).powi(2)).exp())
+        .collect();
+    (radius, taps)
+}
+
+/// One row of the horizontal pass: `out[x] = Σ_k taps[k] src[x + k − radius]` over the taps inside the row
+/// (added in tap order, so the sum is the same as tap by tap with the outside ones skipped).
+fn blur_row(src: &[f64], out: &mut [f64], taps: &[f64], radius: usize) {
+    let last = src.len() - 1;
+    for (x, o) in out.iter_mut().enumerate() {
+        let lo = x.saturating_sub(radius);
+        let hi = (x + radius).min(last);
+        *o = taps[lo + radius - x..]
+            .iter()
+            .zip(&src[lo..=hi])
+            .fold(0.0, |acc, (t, s)| acc + t * s);
+    }
+}
+
+/// The vertical pass: each output row is the taps' weighted sum of the source rows around it, row by row
+/// (contiguous, so it vectorises; same tap order as [`blur_row`]).
+fn blur_columns(src: &[f64], dst: &mut [f64], width: usize, taps: &[f64], radius: usize) {
+    let height = src.len() / width;
+    dst.par_chunks_mut(width).enumerate().for_each(|(y, out)| {
+        out.fill(0.0);
+        for yy in y.saturating_sub(radius)..=(y + radius).min(height - 1) {
+            let t = taps[yy + radius - y];
+            for (o, s) in out.iter_mut().zip(&src[yy * width..(yy + 1) * width]) {
+                *o += t * s;
+            }
+        }
+    });
+}
+
+/// A normalised Gaussian blur of `value` over the pixels where `weight > 0` (separable, radius 3σ; taps
+/// outside the image are left out).
 fn masked_blur(width: usize, height: usize, value: &mut [f64], weight: &mut [f64], sigma: f64) {
-    if sigma <= 0.0 || width == 0 {
+    if sigma <= 0.0 || width == 0 || height == 0 {
         return;
     }
-    let radius = (3.0 * sigma).ceil() as isize;
-    let kernel: Vec<f64> = (-radius..=radius)
-        .map(|i| (-0.5 * (i as f64 / sigma).powi(2)).exp())
-        .collect();
-    let pass = |src: &[f64], dst: &mut [f64], horizontal: bool| {
-        dst.par_chunks_mut(width).enumerate().for_each(|(y, row)| {
-            for (x, out) in row.iter_mut().enumerate() {
-                let mut acc = 0.0;
-                for (k, w) in kernel.iter().enumerate() {
-                    let o = k as isize - radius;
-                    let (xx, yy) = if horizontal {
-                        (x as isize + o, y as isize)
-                    } else {
-                        (x as isize, y as isize + o)
-                    };
-                    if xx >= 0 && yy >= 0 && (xx as usize) < width && (yy as usize) < height {
-                        acc += w * src[yy as usize * width + xx as usize];
-                    }
-                }
-                *out = acc;
-            }
-        });
-    };
+    let (radius, taps) = gaussian_taps(sigma);
     let mut tmp = vec![0.0; value.len()];
     for buf in [value, weight] {
-        pass(buf, &mut tmp, true);
-        pass(&tmp, buf, false);
+        tmp.par_chunks_mut(width)
+            .zip(buf.par_chunks(width))
+            .for_each(|(out, row)| blur_row(row, out, &taps, radius));
+        blur_columns(&tmp, buf, width, &taps, radius);
     }
 }
 
@@ -478,6 +498,49 @@ mod tests {
         // Perpendicular residuals do not enter g.
         let g = specular_from_residual([0.64, -0.6, 0.0], c, 0.0);
         assert!(g.abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_separable_blur_is_the_two_dimensional_gaussian() {
+        let (w, h, sigma) = (13usize, 9usize, 1.3);
+        let value: Vec<f64> = (0..w * h).map(|i| ((i * 37 % 11) as f64) - 4.0).collect();
+        let weight: Vec<f64> = (0..w * h).map(|i| f64::from(i % 3 != 0)).collect();
+        let (mut v, mut m) = (value.clone(), weight.clone());
+        masked_blur(w, h, &mut v, &mut m, sigma);
+        let radius = (3.0 * sigma).ceil() as isize;
+        let gauss = |d: isize, sigma: f64| (-0.5 * (d as f64 / sigma).powi(2)).exp();
+        let g = |d: isize| gauss(d, sigma);
+        for y in 0..h as isize {
+            for x in 0..w as isize {
+                let (mut sv, mut sm) = (0.0, 0.0);
+                for yy in (y - radius).max(0)..=(y + radius).min(h as isize - 1) {
+                    for xx in (x - radius).max(0)..=(x + radius).min(w as isize - 1) {
+                        let k = g(xx - x) * g(yy - y);
+                        let i = (yy * w as isize + xx) as usize;
+                        sv += k * value[i];
+                        sm += k * weight[i];
+                    }
+                }
+                let i = (y * w as isize + x) as usize;
+                assert!(
+                    (v[i] - sv).abs() < 1e-9,
+                    "value at ({x}, {y}): {} vs {sv}",
+                    v[i]
+                );
+                assert!(
+                    (m[i] - sm).abs() < 1e-9,
+                    "weight at ({x}, {y}): {} vs {sm}",
+                    m[i]
+                );
+            }
+        }
+        // A single row and a single column blur along their one dimension only.
+        let mut row = vec![0.0, 0.0, 1.0, 0.0, 0.0];
+        let mut ones = vec![1.0; 5];
+        masked_blur(5, 1, &mut row, &mut ones, 1.0);
+        let g1 = |d: isize| gauss(d, 1.0);
+        assert!((row[2] - 1.0).abs() < 1e-12 && (row[1] - g1(1)).abs() < 1e-12);
+        assert!((ones[0] - (1.0 + g1(1) + g1(2) + g1(3))).abs() < 1e-12);
     }
 
     #[test]
