@@ -10,9 +10,20 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use colmap_io::{read_image, Encoding, RgbImage};
 use hlr_solver::metrics::{specular_leak, summary_from_values, view_metrics, Summary};
+use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::cli::EvalArgs;
+
+/// Pixels of the views scored at once (see [`evaluate`]).
+const EVAL_BATCH_PIXELS: usize = 16_000_000;
+
+/// The pixel count of the image at `path` from its header (0 when it cannot be read: the scoring says why).
+fn image_pixels(path: &Path) -> usize {
+    colmap_io::image_dimensions(path)
+        .map(|(w, h)| w as usize * h as usize)
+        .unwrap_or(0)
+}
 
 /// Scores of one view.
 #[derive(Debug, Clone, Serialize)]
@@ -142,57 +153,71 @@ fn same_size(a: &RgbImage, b: &RgbImage, a_path: &Path, b_path: &Path) -> Result
     Ok(())
 }
 
+/// The scores of view `name` (its ground truth, prediction and, where given, mask and true specular).
+fn view_score(dirs: &EvalDirs, name: &str) -> Result<ViewScore> {
+    let gt_path = dirs.diffuse.join(name);
+    let pred_path = dirs.pred.join(name);
+    if !pred_path.is_file() {
+        bail!(
+            "{}: prediction missing for ground-truth view {name}",
+            pred_path.display()
+        );
+    }
+    let gt = stored_values(&gt_path)?;
+    let pred = stored_values(&pred_path)?;
+    same_size(&pred, &gt, &pred_path, &gt_path)?;
+    let (w, h) = (gt.width as usize, gt.height as usize);
+    let mask = match &dirs.mask {
+        Some(d) => {
+            let p = d.join(name);
+            let m = stored_values(&p)?;
+            same_size(&m, &gt, &p, &gt_path)?;
+            Some(
+                m.data
+                    .chunks_exact(3)
+                    .map(|c| c[0] + c[1] + c[2] > 1.5)
+                    .collect::<Vec<bool>>(),
+            )
+        }
+        None => None,
+    };
+    let vm = view_metrics(&pred.data, &gt.data, w, h, mask.as_deref())
+        .with_context(|| format!("scoring {}", pred_path.display()))?;
+    let leak = match &dirs.specular {
+        Some(d) if d.join(name).is_file() => {
+            let p = d.join(name);
+            let s = stored_values(&p)?;
+            same_size(&s, &gt, &p, &gt_path)?;
+            Some(100.0 * specular_leak(&pred.data, &gt.data, &s.data, w, h, mask.as_deref())?)
+        }
+        _ => None,
+    };
+    Ok(ViewScore {
+        name: name.to_string(),
+        rmse_x100: 100.0 * vm.rmse,
+        ssim: vm.ssim,
+        specular_leak_x100: leak,
+    })
+}
+
 /// Scores every ground-truth view against the prediction of the same name.
 pub fn evaluate(dirs: &EvalDirs) -> Result<EvalReport> {
     let names = image_names_in(&dirs.diffuse)?;
     if names.is_empty() {
         bail!("{}: no ground-truth images found", dirs.diffuse.display());
     }
-    let mut views = Vec::with_capacity(names.len());
-    for name in &names {
-        let gt_path = dirs.diffuse.join(name);
-        let pred_path = dirs.pred.join(name);
-        if !pred_path.is_file() {
-            bail!(
-                "{}: prediction missing for ground-truth view {name}",
-                pred_path.display()
-            );
-        }
-        let gt = stored_values(&gt_path)?;
-        let pred = stored_values(&pred_path)?;
-        same_size(&pred, &gt, &pred_path, &gt_path)?;
-        let (w, h) = (gt.width as usize, gt.height as usize);
-        let mask = match &dirs.mask {
-            Some(d) => {
-                let p = d.join(name);
-                let m = stored_values(&p)?;
-                same_size(&m, &gt, &p, &gt_path)?;
-                Some(
-                    m.data
-                        .chunks_exact(3)
-                        .map(|c| c[0] + c[1] + c[2] > 1.5)
-                        .collect::<Vec<bool>>(),
-                )
-            }
-            None => None,
-        };
-        let vm = view_metrics(&pred.data, &gt.data, w, h, mask.as_deref())
-            .with_context(|| format!("scoring {}", pred_path.display()))?;
-        let leak = match &dirs.specular {
-            Some(d) if d.join(name).is_file() => {
-                let p = d.join(name);
-                let s = stored_values(&p)?;
-                same_size(&s, &gt, &p, &gt_path)?;
-                Some(100.0 * specular_leak(&pred.data, &gt.data, &s.data, w, h, mask.as_deref())?)
-            }
-            _ => None,
-        };
-        views.push(ViewScore {
-            name: name.clone(),
-            rmse_x100: 100.0 * vm.rmse,
-            ssim: vm.ssim,
-            specular_leak_x100: leak,
-        });
+    // Views are scored side by side in batches of about EVAL_BATCH_PIXELS (each holds three or four float
+    // images while it is scored): paper-size views all at once, 24-megapixel views one at a time.
+    let first = view_score(dirs, &names[0])?;
+    let pixels = image_pixels(&dirs.diffuse.join(&names[0])).max(1);
+    let batch = (EVAL_BATCH_PIXELS / pixels).clamp(1, names.len());
+    let mut views = vec![first];
+    for chunk in names[1..].chunks(batch) {
+        let scored = chunk
+            .par_iter()
+            .map(|name| view_score(dirs, name))
+            .collect::<Result<Vec<_>>>()?;
+        views.extend(scored);
     }
     let summarise = |v: Vec<f64>| summary_from_values(&v).context("no views");
     let leaks: Option<Vec<f64>> = views.iter().map(|v| v.specular_leak_x100).collect();
