@@ -631,6 +631,7 @@ fn robust_stage(
 ) -> Result<Option<RobustStage>, SolverError> {
     let fine_mesh = subdivided(input.vertices, input.faces, Some(normals), None, levels)
         .map_err(SolverError::Mesh)?;
+    let t_fine = std::time::Instant::now();
     let fine_normals = fine_mesh.normals.clone().unwrap_or_default();
     let fine = problem_from_mesh(
         input,
@@ -641,6 +642,10 @@ fn robust_stage(
         settings,
     )?;
     drop(fine_mesh);
+    tracing::debug!(
+        seconds = t_fine.elapsed().as_secs_f64(),
+        "fine problem sampled"
+    );
     let Some(chroma) = chroma_from_cross_view(&fine, CHROMA_FRACTION).or(fallback) else {
         return Ok(None);
     };
@@ -727,6 +732,7 @@ fn separation_from_robust(
         })
         .collect();
     let weight = settings.robust.ratio_weight;
+    let started = std::time::Instant::now();
     // Each view's samples and g are dropped once its images are made: at full resolution the fine problem
     // is gigabytes, and the outputs grow while it shrinks.
     let fine_views = std::mem::take(&mut fine.views);
@@ -755,6 +761,10 @@ fn separation_from_robust(
             )
         })
         .collect();
+    tracing::debug!(
+        seconds = started.elapsed().as_secs_f64(),
+        "robust outputs made"
+    );
     Separation {
         light: params.light,
         chroma,

@@ -145,9 +145,14 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     )
     .context("writing lighting.json")?;
     // The page to look at the run; a failure costs only the page (`hlr report O` rebuilds it), not the run.
+    let t_page = Instant::now();
     if let Err(e) = crate::report::write_report(out.root(), None) {
         tracing::warn!("writing the report page failed (rebuild it with `hlr report`): {e:#}");
     }
+    tracing::debug!(
+        seconds = t_page.elapsed().as_secs_f64(),
+        "report page written"
+    );
     let final_dir = out.commit()?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
