@@ -3,6 +3,7 @@
 //! Owns the command line, progress and logging, reports and atomic output. The maths is `hlr-solver`, the files
 //! `colmap-io`; this crate only wires them together.
 
+mod allocator;
 mod cli;
 mod convert;
 mod eval;
@@ -19,6 +20,7 @@ use clap::Parser;
 use cli::{Cli, Command};
 
 fn main() -> std::process::ExitCode {
+    allocator::configure();
     let cli = Cli::parse();
     init_logging(cli.quiet, cli.verbose);
     match dispatch(cli) {
