@@ -49,7 +49,7 @@ pub mod vec3;
 
 pub use error::SolverError;
 pub use pipeline::{
-    separate, separate_with_progress, DiffuseResolution, Optimizer, SceneInput, Separation,
-    Settings, Variant, ViewInput, ViewSeparation,
+    separate, separate_into, separate_with_progress, DiffuseResolution, Optimizer, SceneInput,
+    Separation, Settings, Variant, ViewCounts, ViewInput, ViewSeparation, ViewSink,
 };
 pub use samples::ImageRef;

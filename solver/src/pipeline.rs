@@ -14,6 +14,8 @@
 //!   for the vertex, divided by `C`. A vertex no usable pixel sees starts at the mean of all observations / C.
 //! - Output in saturated covered pixels is the rendered diffuse clamped at 0; outside the mesh the input.
 
+use std::ops::ControlFlow;
+
 use colmap_io::{Camera, Rigid3};
 use rayon::prelude::*;
 
@@ -318,9 +320,53 @@ pub struct ViewSeparation {
     pub saturated: usize,
 }
 
-/// What [`separate`] found.
+/// A view's size and pixel counts: what stays of a [`ViewSeparation`] once its images are handed over.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ViewCounts {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// Pixels that see the mesh.
+    pub covered: usize,
+    /// Pixels in Ω_j (covered, not saturated).
+    pub usable: usize,
+    /// Covered pixels left out as saturated or not finite.
+    pub saturated: usize,
+}
+
+impl ViewSeparation {
+    /// The view's size and pixel counts.
+    pub fn counts(&self) -> ViewCounts {
+        ViewCounts {
+            width: self.width,
+            height: self.height,
+            covered: self.covered,
+            usable: self.usable,
+            saturated: self.saturated,
+        }
+    }
+
+    /// The specular image `g_j · C` (linear RGB, interleaved) for the light's chromaticity `chroma`, built on
+    /// demand to keep the result's memory at one scalar per pixel.
+    pub fn specular_rgb(&self, chroma: [f64; 3]) -> Vec<f32> {
+        let c = chroma.map(|x| x as f32);
+        self.specular
+            .iter()
+            .flat_map(|&g| c.map(|ch| g * ch))
+            .collect()
+    }
+}
+
+/// Receives each view's separation as soon as it is made, with its index and the light's chromaticity;
+/// [`ControlFlow::Break`] stops the making of the rest (the caller could not take them, say a full disk).
+/// Handing the views over one by one is what keeps a full-resolution run's memory at one view's images.
+pub type ViewSink<'a> = dyn FnMut(usize, [f64; 3], ViewSeparation) -> ControlFlow<()> + 'a;
+
+/// What [`separate`] found. `V` is a view's part: its images ([`ViewSeparation`], the default) or, where
+/// [`separate_into`] handed them to a sink, its counts ([`ViewCounts`]).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Separation {
+pub struct Separation<V = ViewSeparation> {
     /// SH lighting coefficients `L_lm`.
     pub light: [f64; SH_COUNT],
     /// Light chromaticity `C` (`‖C‖ = 1`).
@@ -330,23 +376,16 @@ pub struct Separation {
     /// Mirror specular coefficient per vertex from stage 1 (0 where stage 1 did not run).
     pub k: Vec<f64>,
     /// Per view, in the input's order.
-    pub views: Vec<ViewSeparation>,
+    pub views: Vec<V>,
     /// The stages run, in order, with their energy histories.
     pub stages: Vec<StageReport>,
 }
 
 impl Separation {
-    /// The specular image `g_j · C` of view `view` (linear RGB, interleaved), built on demand to keep the
-    /// result's memory at one scalar per pixel.
+    /// The specular image `g_j · C` of view `view` (linear RGB, interleaved); see
+    /// [`ViewSeparation::specular_rgb`].
     pub fn specular_image(&self, view: usize) -> Option<Vec<f32>> {
-        let v = self.views.get(view)?;
-        let c = self.chroma.map(|x| x as f32);
-        Some(
-            v.specular
-                .iter()
-                .flat_map(|&g| c.map(|ch| g * ch))
-                .collect(),
-        )
+        Some(self.views.get(view)?.specular_rgb(self.chroma))
     }
 }
 
@@ -361,6 +400,31 @@ pub fn separate_with_progress(
     settings: &Settings,
     on_iteration: &mut (dyn FnMut(ReflectionModel, usize, &EnergyTerms) + Send),
 ) -> Result<Separation, SolverError> {
+    let mut views = Vec::with_capacity(input.views.len());
+    let sep = separate_into(input, settings, on_iteration, &mut |_, _, view| {
+        views.push(view);
+        ControlFlow::Continue(())
+    })?;
+    Ok(Separation {
+        light: sep.light,
+        chroma: sep.chroma,
+        albedo: sep.albedo,
+        k: sep.k,
+        views,
+        stages: sep.stages,
+    })
+}
+
+/// Runs the separation as [`separate_with_progress`] does, but hands every view's images to `on_view` as soon
+/// as they are made, in the input's order, and keeps only their counts: a caller that writes and drops each
+/// view holds one view's output images at a time instead of all of them. When `on_view` breaks, no further
+/// view is made and the result lists the views handed over so far.
+pub fn separate_into(
+    input: &SceneInput<'_>,
+    settings: &Settings,
+    on_iteration: &mut (dyn FnMut(ReflectionModel, usize, &EnergyTerms) + Send),
+    on_view: &mut ViewSink<'_>,
+) -> Result<Separation<ViewCounts>, SolverError> {
     settings.validate()?;
     let robust =
         settings.model == ReflectionModel::Dichromatic && settings.variant == Variant::Robust;
@@ -455,7 +519,7 @@ pub fn separate_with_progress(
             .ok_or(SolverError::NotSeen)?,
         };
         return Ok(separation_from_robust(
-            input, settings, &normals, params, stages, second,
+            input, settings, &normals, params, stages, second, on_view,
         ));
     }
     if run_mirror {
@@ -500,7 +564,7 @@ pub fn separate_with_progress(
         )?
         .ok_or(SolverError::NotSeen)?;
         return Ok(separation_from_robust(
-            input, settings, &normals, params, stages, stage,
+            input, settings, &normals, params, stages, stage, on_view,
         ));
     }
 
@@ -550,7 +614,7 @@ pub fn separate_with_progress(
         mirror_g
     };
 
-    let views = outputs(&problem, input, &params, &g);
+    let views = outputs(&problem, input, &params, &g, on_view);
     Ok(Separation {
         light: params.light,
         chroma: params.chroma,
@@ -707,7 +771,8 @@ fn separation_from_robust(
     mut params: Params,
     mut stages: Vec<StageReport>,
     stage: RobustStage,
-) -> Separation {
+    on_view: &mut ViewSink<'_>,
+) -> Separation<ViewCounts> {
     let RobustStage {
         mut fine,
         mut result,
@@ -736,12 +801,14 @@ fn separation_from_robust(
     // Each view's samples and g are dropped once its images are made: at full resolution the fine problem
     // is gigabytes, and the outputs grow while it shrinks.
     let fine_views = std::mem::take(&mut fine.views);
-    let views = fine_views
+    let mut views = Vec::with_capacity(fine_views.len());
+    for (j, ((view, view_in), g)) in fine_views
         .into_iter()
         .zip(&input.views)
         .zip(std::mem::take(&mut result.g))
         .enumerate()
-        .map(|(j, ((view, view_in), g))| {
+    {
+        let made = {
             let (view, g) = (&view, &g[..]);
             let fused = (weight > 0.0)
                 .then(|| ratio_specular_from_image(view, view_in.image, chroma))
@@ -759,8 +826,12 @@ fn separation_from_robust(
                 chroma,
                 fused.as_deref().unwrap_or(g),
             )
-        })
-        .collect();
+        };
+        views.push(made.counts());
+        if on_view(j, chroma, made).is_break() {
+            break;
+        }
+    }
     tracing::debug!(
         seconds = started.elapsed().as_secs_f64(),
         "robust outputs made"
@@ -1022,16 +1093,20 @@ fn outputs(
     input: &SceneInput<'_>,
     params: &Params,
     g: &[Vec<f32>],
-) -> Vec<ViewSeparation> {
+    on_view: &mut ViewSink<'_>,
+) -> Vec<ViewCounts> {
     let (_, diffuse) = diffuse_radiance(problem, params);
     let chroma = project_chroma(params.chroma);
-    problem
-        .views
-        .iter()
-        .zip(&input.views)
-        .zip(g)
-        .map(|((view, view_in), g)| view_output(view, view_in.image, &diffuse, chroma, g))
-        .collect()
+    let mut views = Vec::with_capacity(problem.views.len());
+    for (j, ((view, view_in), g)) in problem.views.iter().zip(&input.views).zip(g).enumerate() {
+        let made = view_output(view, view_in.image, &diffuse, chroma, g);
+        views.push(made.counts());
+        // The separation's own chromaticity (the result's `chroma`), as the specular image always took.
+        if on_view(j, params.chroma, made).is_break() {
+            break;
+        }
+    }
+    views
 }
 
 /// One view's images, written row by row in parallel (samples are in pixel order, so each row's samples
@@ -1456,6 +1531,50 @@ mod tests {
             max_iters: 4,
             sphere_directions: 256,
             ..Settings::default()
+        }
+    }
+
+    #[test]
+    fn views_are_handed_over_in_order_and_a_break_stops_them() {
+        let scene = model_scene(2, 3, 32);
+        let input = scene.input();
+        for settings in [
+            quick(),
+            Settings {
+                variant: Variant::Robust,
+                ..quick()
+            },
+        ] {
+            let whole = separate(&input, &settings).unwrap();
+            let mut seen = Vec::new();
+            let counted = separate_into(&input, &settings, &mut |_, _, _| {}, &mut |j, c, v| {
+                assert_eq!(
+                    c, whole.chroma,
+                    "the sink gets the separation's light colour"
+                );
+                assert_eq!(v, whole.views[j], "view {j} as separate() makes it");
+                seen.push(j);
+                ControlFlow::Continue(())
+            })
+            .unwrap();
+            assert_eq!(seen, (0..whole.views.len()).collect::<Vec<_>>());
+            assert_eq!(counted.chroma, whole.chroma);
+            assert_eq!(counted.albedo, whole.albedo);
+            let counts: Vec<ViewCounts> = whole.views.iter().map(ViewSeparation::counts).collect();
+            assert_eq!(counted.views, counts);
+
+            let mut calls = 0;
+            let stopped = separate_into(&input, &settings, &mut |_, _, _| {}, &mut |_, _, _| {
+                calls += 1;
+                ControlFlow::Break(())
+            })
+            .unwrap();
+            assert_eq!(
+                (calls, stopped.views.len()),
+                (1, 1),
+                "{:?}",
+                settings.variant
+            );
         }
     }
 
