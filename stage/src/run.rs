@@ -6,6 +6,7 @@
 //! `diffuse-linear/<name>.exr`, `specular-linear/<name>.exr`, `lighting.json`, `albedo.ply`, `report.json`.
 //! The whole folder appears at once (see [`crate::output`]); the input is only read.
 
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -15,7 +16,10 @@ use colmap_io::{
     ImageInfo, Layout, Mesh, Reconstruction, RgbImage, Workspace,
 };
 use hlr_solver::model::ReflectionModel;
-use hlr_solver::pipeline::{separate_with_progress, SceneInput, Separation, Settings, ViewInput};
+use hlr_solver::pipeline::{
+    separate_into, SceneInput, Separation, Settings, ViewCounts, ViewInput, ViewSeparation,
+    ViewSink,
+};
 use hlr_solver::samples::ImageRef;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -98,32 +102,90 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
         })
         .collect();
     let settings = settings_from_args(args, encoding, &views);
+    // The output folder is begun before the solve: the multi-view separation hands each view's images over
+    // as soon as they are made, and they are written and dropped at once (one view's outputs in memory).
+    let out = AtomicOutput::begin(&args.out, args.overwrite)?;
+    let images_rel = match ws.layout {
+        Layout::Sparse => "images",
+        Layout::Dense => "dense/images",
+    };
     let t_solve = Instant::now();
-    let multiview = |mesh: &Mesh| separate_multiview(&ws, &rec, &views, mesh, &settings, quiet);
-    let mut sep = match (method, light, mesh.as_ref()) {
-        (None, _, Some(mesh)) => multiview(mesh)?,
+    let mut views_write_s = 0.0;
+    let view_name = |j: usize| rec.images[views[j].image_index].name.as_str();
+    let multiview = |mesh: &Mesh, on_view: &mut ViewSink<'_>| {
+        separate_multiview(&ws, &rec, &views, mesh, &settings, quiet, on_view)
+    };
+    // Writes every view of a separation made whole (the single-image methods), side by side.
+    let write_all = |sep: Separation| -> Result<Separation<ViewCounts>> {
+        let Separation {
+            light,
+            chroma,
+            albedo,
+            k,
+            views: made,
+            stages,
+        } = sep;
+        let counts = made
+            .into_par_iter()
+            .enumerate()
+            .map(|(j, vs)| write_view(&out, images_rel, view_name(j), &views[j].info, vs, chroma))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Separation {
+            light,
+            chroma,
+            albedo,
+            k,
+            views: counts,
+            stages,
+        })
+    };
+    let sep = match (method, light, mesh.as_ref()) {
+        (None, _, Some(mesh)) => {
+            let off = args.off_mesh.baseline();
+            let mut failed = None;
+            let sep = multiview(mesh, &mut |j, chroma, mut vs| {
+                let t = Instant::now();
+                let done = off
+                    .map_or(Ok(()), |m| {
+                        single_image::fill_off_mesh(&mut vs, m, &images[j], chroma)
+                    })
+                    .and_then(|()| {
+                        write_view(&out, images_rel, view_name(j), &views[j].info, vs, chroma)
+                    });
+                views_write_s += t.elapsed().as_secs_f64();
+                match done {
+                    Ok(_) => ControlFlow::Continue(()),
+                    Err(e) => {
+                        failed = Some(e);
+                        ControlFlow::Break(())
+                    }
+                }
+            })?;
+            if let Some(e) = failed {
+                return Err(e);
+            }
+            sep
+        }
         (Some(b), LightChroma::Multiview, Some(mesh)) => {
-            let chroma = multiview(mesh)?.chroma;
-            single_image::separation_from_single_image(b, &images, chroma)?
+            let chroma = multiview(mesh, &mut |_, _, _| ControlFlow::Continue(()))?.chroma;
+            write_all(single_image::separation_from_single_image(
+                b, &images, chroma,
+            )?)?
         }
         (Some(b), LightChroma::Given(c), _) => {
-            single_image::separation_from_single_image(b, &images, c)?
+            write_all(single_image::separation_from_single_image(b, &images, c)?)?
         }
         (Some(b), _, _) => {
             let c = single_image::capture_illuminant_iic(&images)?;
-            single_image::separation_from_single_image(b, &images, c)?
+            write_all(single_image::separation_from_single_image(b, &images, c)?)?
         }
         (None, _, None) => bail!("the multi-view method needs a mesh"),
     };
-    if let (None, Some(off)) = (method, args.off_mesh.baseline()) {
-        single_image::fill_off_mesh(&mut sep, off, &images)?;
-    }
-    let solve_s = t_solve.elapsed().as_secs_f64();
+    let solve_s = t_solve.elapsed().as_secs_f64() - views_write_s;
 
     let t_write = Instant::now();
-    let out = AtomicOutput::begin(&args.out, args.overwrite)?;
-    write_workspace(&out, &ws, &rec, &views, &sep, mesh.as_ref())?;
-    let write_s = t_write.elapsed().as_secs_f64();
+    write_model_and_mesh(&out, &ws, &sep, mesh.as_ref())?;
+    let write_s = views_write_s + t_write.elapsed().as_secs_f64();
     let total_s = t_start.elapsed().as_secs_f64();
     let report = report_json(
         args,
@@ -214,7 +276,8 @@ fn separate_multiview(
     mesh: &Mesh,
     settings: &Settings,
     quiet: bool,
-) -> Result<Separation> {
+    on_view: &mut ViewSink<'_>,
+) -> Result<Separation<ViewCounts>> {
     let colors: Option<Vec<[f32; 3]>> = mesh.colors.as_ref().map(|c| {
         c.iter()
             .map(|c| c.map(colmap_io::srgb::linear_from_srgb8))
@@ -268,7 +331,7 @@ fn separate_multiview(
             },
     );
     let mut last_model = None;
-    let sep = separate_with_progress(&input, settings, &mut |model, it, terms| {
+    let on_iteration = &mut |model, it, terms: &hlr_solver::energy::EnergyTerms| {
         if last_model != Some(model) {
             last_model = Some(model);
             bar.set_message(format!("stage {}", model_name(model)));
@@ -281,8 +344,9 @@ fn separate_multiview(
             terms.total
         ));
         bar.inc(1);
-    })
-    .with_context(|| format!("separating the views of {}", ws.root.display()))?;
+    };
+    let sep = separate_into(&input, settings, on_iteration, on_view)
+        .with_context(|| format!("separating the views of {}", ws.root.display()))?;
     bar.finish_and_clear();
     for (v, vs) in views.iter().zip(&sep.views) {
         if vs.covered == 0 {
@@ -405,41 +469,60 @@ fn rgb_image(width: u32, height: u32, data: Vec<f32>) -> RgbImage {
     }
 }
 
-/// Writes the images, the copied model and database, and the `hlr/` extras into the partial output.
-fn write_workspace(
+/// Writes view `name`'s images into the partial output: the highlight-free image under `images_rel` as the input
+/// was stored (`info`), and under `hlr/` the specular image and the linear EXR of the specular and the
+/// diffuse (two at a time). Takes the view's images by value (they move into the files' buffers) and returns
+/// what stays of it.
+fn write_view(
     out: &AtomicOutput,
-    ws: &Workspace,
-    rec: &Reconstruction,
-    views: &[LoadedView],
-    sep: &Separation,
-    mesh: Option<&Mesh>,
-) -> Result<()> {
-    let (images_rel, sparse_rel) = match ws.layout {
-        Layout::Sparse => ("images", "sparse/0"),
-        Layout::Dense => ("dense/images", "dense/sparse"),
-    };
-    views
-        .par_iter()
-        .zip(&sep.views)
-        .enumerate()
-        .try_for_each(|(vi, (v, vs))| -> Result<()> {
-            let name = &rec.images[v.image_index].name;
-            let clean = rgb_image(vs.width, vs.height, vs.highlight_free.clone());
-            write_image(out.file(&format!("{images_rel}/{name}"))?, &clean, &v.info)?;
-            let spec = rgb_image(
-                vs.width,
-                vs.height,
-                sep.specular_image(vi).unwrap_or_default(),
-            );
-            write_image(out.file(&format!("hlr/specular/{name}"))?, &spec, &v.info)?;
-            write_exr(out.file(&format!("hlr/specular-linear/{name}.exr"))?, &spec)?;
-            let diffuse = rgb_image(vs.width, vs.height, vs.diffuse.clone());
+    images_rel: &str,
+    name: &str,
+    info: &ImageInfo,
+    vs: ViewSeparation,
+    chroma: [f64; 3],
+) -> Result<ViewCounts> {
+    let counts = vs.counts();
+    let (w, h) = (vs.width, vs.height);
+    let spec = rgb_image(w, h, vs.specular_rgb(chroma));
+    let ViewSeparation {
+        highlight_free,
+        diffuse,
+        ..
+    } = vs;
+    let (clean, spec_files) = rayon::join(
+        || -> Result<()> {
+            let clean = rgb_image(w, h, highlight_free);
+            write_image(out.file(&format!("{images_rel}/{name}"))?, &clean, info)?;
+            drop(clean);
+            let diffuse = rgb_image(w, h, diffuse);
             write_exr(
                 out.file(&format!("hlr/diffuse-linear/{name}.exr"))?,
                 &diffuse,
             )?;
             Ok(())
-        })?;
+        },
+        || -> Result<()> {
+            write_image(out.file(&format!("hlr/specular/{name}"))?, &spec, info)?;
+            write_exr(out.file(&format!("hlr/specular-linear/{name}.exr"))?, &spec)?;
+            Ok(())
+        },
+    );
+    clean.and(spec_files)?;
+    Ok(counts)
+}
+
+/// Writes the copied model and database (and the dense layout's stereo files) and `hlr/albedo.ply` into the
+/// partial output.
+fn write_model_and_mesh(
+    out: &AtomicOutput,
+    ws: &Workspace,
+    sep: &Separation<ViewCounts>,
+    mesh: Option<&Mesh>,
+) -> Result<()> {
+    let sparse_rel = match ws.layout {
+        Layout::Sparse => "sparse/0",
+        Layout::Dense => "dense/sparse",
+    };
     copy_model_files(out, &ws.sparse_dir, sparse_rel)?;
     if let Some(db) = &ws.database {
         out.copy_in(db, "database.db")?;
@@ -505,7 +588,7 @@ fn copy_stereo_layout(out: &AtomicOutput, ws: &Workspace) -> Result<()> {
     Ok(())
 }
 
-fn lighting_json(sep: &Separation) -> serde_json::Value {
+fn lighting_json(sep: &Separation<ViewCounts>) -> serde_json::Value {
     json!({
         "sh_coefficients": sep.light,
         "sh_order": 2,
@@ -519,7 +602,7 @@ fn report_json(
     ws: &Workspace,
     rec: &Reconstruction,
     views: &[LoadedView],
-    sep: &Separation,
+    sep: &Separation<ViewCounts>,
     settings: &Settings,
     [read_s, solve_s, write_s, total_s]: [f64; 4],
 ) -> serde_json::Value {
@@ -578,7 +661,7 @@ fn report_json(
 }
 
 fn summary_from(
-    sep: &Separation,
+    sep: &Separation<ViewCounts>,
     out: &Path,
     [read_s, solve_s, write_s, total_s]: [f64; 4],
 ) -> String {

@@ -117,29 +117,25 @@ pub fn separation_from_single_image(
 /// `--off-mesh METHOD`: the pixels of each view the mesh does not cover get `method`'s result under the
 /// multi-view estimate of the light's chromaticity (instead of the input unchanged).
 pub fn fill_off_mesh(
-    sep: &mut Separation,
+    view: &mut ViewSeparation,
     method: Baseline,
-    images: &[ImageRef<'_>],
+    image: &ImageRef<'_>,
+    chroma: [f64; 3],
 ) -> Result<()> {
-    let chroma = unit(sep.chroma);
-    sep.views
-        .par_iter_mut()
-        .zip(images)
-        .try_for_each(|(v, im)| -> Result<()> {
-            if v.on_mesh.iter().all(|m| *m) {
-                return Ok(());
-            }
-            let (diffuse, specular, _) = method
-                .separate(im.data, im.width, im.height, Some(chroma))
-                .with_context(|| format!("{} off the mesh", method.name()))?;
-            for (p, on) in v.on_mesh.iter().enumerate() {
-                if !on {
-                    v.highlight_free[3 * p..3 * p + 3].copy_from_slice(&diffuse[3 * p..3 * p + 3]);
-                    v.specular[p] = scalar_along(&specular[3 * p..3 * p + 3], chroma);
-                }
-            }
-            Ok(())
-        })
+    if view.on_mesh.iter().all(|m| *m) {
+        return Ok(());
+    }
+    let chroma = unit(chroma);
+    let (diffuse, specular, _) = method
+        .separate(image.data, image.width, image.height, Some(chroma))
+        .with_context(|| format!("{} off the mesh", method.name()))?;
+    for (p, on) in view.on_mesh.iter().enumerate() {
+        if !on {
+            view.highlight_free[3 * p..3 * p + 3].copy_from_slice(&diffuse[3 * p..3 * p + 3]);
+            view.specular[p] = scalar_along(&specular[3 * p..3 * p + 3], chroma);
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -179,31 +175,23 @@ mod tests {
             }
         }
         let on: Vec<bool> = (0..w * h).map(|p| p % w < w / 2).collect();
-        let mut sep = Separation {
-            light: [0.0; 9],
-            chroma: [1.0, 1.0, 1.0],
-            albedo: vec![],
-            k: vec![],
-            views: vec![ViewSeparation {
-                width: w,
-                height: h,
-                specular: vec![0.0; (w * h) as usize],
-                highlight_free: img.clone(),
-                diffuse: vec![0.0; img.len()],
-                on_mesh: on.clone(),
-                covered: on.iter().filter(|x| **x).count(),
-                usable: 0,
-                saturated: 0,
-            }],
-            stages: vec![],
+        let mut v = ViewSeparation {
+            width: w,
+            height: h,
+            specular: vec![0.0; (w * h) as usize],
+            highlight_free: img.clone(),
+            diffuse: vec![0.0; img.len()],
+            on_mesh: on.clone(),
+            covered: on.iter().filter(|x| **x).count(),
+            usable: 0,
+            saturated: 0,
         };
         let image = ImageRef {
             width: w,
             height: h,
             data: &img,
         };
-        fill_off_mesh(&mut sep, Baseline::Shen2013, &[image]).unwrap();
-        let v = &sep.views[0];
+        fill_off_mesh(&mut v, Baseline::Shen2013, &image, [1.0, 1.0, 1.0]).unwrap();
         let peak = 3 * (8 * w + 24) as usize;
         assert!(
             v.highlight_free[peak] < img[peak] - 0.2,
