@@ -112,29 +112,39 @@ fn vertex_means(
     let mut acc = vec![[0.0f64; 4]; problem.vertex_count()];
     let mut scratch = Vec::new();
     for (j, view) in problem.views.iter().enumerate() {
-        scatter_to_vertices(
-            view,
-            &mut scratch,
-            None,
-            &mut acc,
-            |c, local, _| {
-                for s in view.chunk_range(c) {
-                    let (v, h) = value(j, view, s);
-                    let w = view.weights(s);
-                    for t in 0..3 {
-                        let slot = &mut local[view.corner[s][t] as usize];
-                        let wt = w[t] * h;
-                        for k in 0..3 {
-                            slot[k] += wt * v[k];
-                        }
-                        slot[3] += wt;
-                    }
-                }
-            },
-            |()| {},
-        );
+        add_view_to_vertices(view, &mut scratch, &mut acc, |s| value(j, view, s));
     }
     acc
+}
+
+/// Adds one view's share of [`vertex_means`] into `acc`: `value(sample)` is the sample's RGB and weight.
+fn add_view_to_vertices(
+    view: &ViewSamples,
+    scratch: &mut Vec<[f64; 4]>,
+    acc: &mut [[f64; 4]],
+    value: impl Fn(usize) -> ([f64; 3], f64) + Sync,
+) {
+    scatter_to_vertices(
+        view,
+        scratch,
+        None,
+        acc,
+        |c, local, _| {
+            for s in view.chunk_range(c) {
+                let (v, h) = value(s);
+                let w = view.weights(s);
+                for t in 0..3 {
+                    let slot = &mut local[view.corner[s][t] as usize];
+                    let wt = w[t] * h;
+                    for k in 0..3 {
+                        slot[k] += wt * v[k];
+                    }
+                    slot[3] += wt;
+                }
+            }
+        },
+        |()| {},
+    );
 }
 
 fn normalised(sum: &[[f64; 4]], fallback: [f64; 3]) -> Vec<[f64; 3]> {
@@ -328,6 +338,18 @@ struct ViewRound {
     g_sum: f64,
 }
 
+/// One pass of the alternation over every view at a diffuse (see `robust_separation`).
+struct Pass {
+    /// Per vertex, the Huber-weighted sums of `I − g C` and of the weights (empty when not asked for).
+    sums: Vec<[f64; 4]>,
+    /// Sum over all samples of the Huber loss.
+    loss: f64,
+    /// Sum over all samples of `g`.
+    g_sum: f64,
+    /// Every view's `g` (only in the last pass).
+    g: Vec<Vec<f32>>,
+}
+
 /// [`ViewRound`] for `view` at `diffuse`: the residual `I − D` is rendered once and gives `g`, the
 /// weights and the loss (the diffuse update then needs no rendering: it averages `I − g C`).
 fn view_round(
@@ -436,17 +458,41 @@ pub fn robust_separation(
     };
     let mut history = Vec::with_capacity(settings.iterations + 1);
 
-    // A round's first half at a diffuse: every view's g, Huber weights and objective terms.
-    let rounds_at = |diffuse: &[[f64; 3]]| -> Vec<ViewRound> {
-        problem
-            .views
-            .iter()
-            .map(|view| view_round(view, diffuse, chroma, settings))
-            .collect()
+    // A pass at a diffuse, view after view: its g and Huber weights give its share of the objective and of
+    // the sums for the next diffuse (when `next`), then are dropped, so one view's round buffers live at a
+    // time; the last pass keeps g (as f32) for the output. The sums are the same, added in the same order, as
+    // a pass over all views' g and weights would give.
+    let pass_at = |diffuse: &[[f64; 3]], next: bool, keep_g: bool| -> Pass {
+        let mut pass = Pass {
+            sums: if next {
+                vec![[0.0f64; 4]; problem.vertex_count()]
+            } else {
+                Vec::new()
+            },
+            loss: 0.0,
+            g_sum: 0.0,
+            g: Vec::new(),
+        };
+        let mut scratch = Vec::new();
+        for view in &problem.views {
+            let r = view_round(view, diffuse, chroma, settings);
+            pass.loss += r.loss;
+            pass.g_sum += r.g_sum;
+            if next {
+                add_view_to_vertices(view, &mut scratch, &mut pass.sums, |s| {
+                    let i = view.rgb[s].map(f64::from);
+                    ([0, 1, 2].map(|k| i[k] - r.g[s] * chroma[k]), r.weight[s])
+                });
+            }
+            if keep_g {
+                pass.g.push(r.g.iter().map(|&x| x as f32).collect());
+            }
+        }
+        pass
     };
-    let terms_of = |rounds: &[ViewRound]| -> EnergyTerms {
-        let data = rounds.iter().map(|r| r.loss).sum::<f64>() / total;
-        let nn = 2.0 * mu * rounds.iter().map(|r| r.g_sum).sum::<f64>() / total;
+    let terms_of = |pass: &Pass| -> EnergyTerms {
+        let data = pass.loss / total;
+        let nn = 2.0 * mu * pass.g_sum / total;
         EnergyTerms {
             total: data + nn,
             data,
@@ -455,28 +501,19 @@ pub fn robust_separation(
         }
     };
 
-    let mut rounds = rounds_at(&diffuse);
-    for round in 0..settings.iterations {
-        let terms = terms_of(&rounds);
+    let rounds = settings.iterations;
+    let mut pass = pass_at(&diffuse, rounds > 0, rounds == 0);
+    for round in 0..rounds {
+        let terms = terms_of(&pass);
         on_round(round, &terms);
         history.push(terms);
-        let current = &rounds;
-        let sums = vertex_means(problem, |j, view, s| {
-            let i = view.rgb[s].map(f64::from);
-            let (gj, w) = (current[j].g[s], current[j].weight[s]);
-            ([0, 1, 2].map(|k| i[k] - gj * chroma[k]), w)
-        });
-        diffuse = normalised(&sums, global);
-        rounds = rounds_at(&diffuse);
+        diffuse = normalised(&pass.sums, global);
+        pass = pass_at(&diffuse, round + 1 < rounds, round + 1 == rounds);
     }
-    let terms = terms_of(&rounds);
-    on_round(settings.iterations, &terms);
+    let terms = terms_of(&pass);
+    on_round(rounds, &terms);
     history.push(terms);
-    let g: Vec<Vec<f64>> = rounds.into_iter().map(|r| r.g).collect();
-    let g = g
-        .into_iter()
-        .map(|v| v.into_iter().map(|x| x as f32).collect())
-        .collect();
+    let g = pass.g;
     RobustResult {
         diffuse,
         g,
