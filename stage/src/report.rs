@@ -226,16 +226,29 @@ struct ViewPictures {
     problems: Vec<String>,
 }
 
-/// Reads an image as stored and makes its display thumbnail; `gain` scales the display values.
-fn thumb_of(path: &Path, linear_integer: bool, gain: f32) -> Result<colmap_io::RgbImage> {
-    let (img, info) = read_image(path, Encoding::Linear)?;
+/// Reads an image as stored (code values scaled to [0, 1], no decoding).
+fn stored(path: &Path) -> Result<(colmap_io::RgbImage, colmap_io::ImageInfo)> {
+    Ok(read_image(path, Encoding::Linear)?)
+}
+
+/// The display thumbnail of an image as stored; `gain` scales the display values.
+fn thumb_from(
+    (img, info): (colmap_io::RgbImage, colmap_io::ImageInfo),
+    linear_integer: bool,
+    gain: f32,
+) -> colmap_io::RgbImage {
     let disp = pictures::display_from_stored(img, &info, linear_integer);
     let t = pictures::thumbnail_from_image(&disp, pictures::THUMB_WIDTH);
-    Ok(if gain == 1.0 {
+    if gain == 1.0 {
         t
     } else {
         pictures::scaled(t, gain)
-    })
+    }
+}
+
+/// Reads an image as stored and makes its display thumbnail.
+fn thumb_of(path: &Path, linear_integer: bool, gain: f32) -> Result<colmap_io::RgbImage> {
+    Ok(thumb_from(stored(path)?, linear_integer, gain))
 }
 
 /// Writes view `index`'s thumbnails into `assets`.
@@ -270,11 +283,8 @@ fn view_pictures(
     } else {
         problems.push("input: report.json records no images_path".into());
     }
-    pics.clean = put(
-        "highlight-free",
-        thumb_of(&pred_dir.join(name), rec.input_is_linear, 1.0),
-        &mut problems,
-    );
+    // The prediction and the truth are decoded once, for their thumbnails and the error map.
+    let pred = stored(&pred_dir.join(name));
     pics.specular = put(
         "specular",
         thumb_of(
@@ -284,19 +294,28 @@ fn view_pictures(
         ),
         &mut problems,
     );
-    if let Some(gt_dir) = gt_diffuse {
-        let gt_path = gt_dir.join(name);
-        if gt_path.is_file() {
-            pics.gt = put("gt", thumb_of(&gt_path, false, 1.0), &mut problems);
-            let err = (|| -> Result<colmap_io::RgbImage> {
-                let (pred, _) = read_image(pred_dir.join(name), Encoding::Linear)?;
-                let (gt, _) = read_image(&gt_path, Encoding::Linear)?;
-                let map = pictures::error_map_from_pair(&pred, &gt)
-                    .context("prediction and ground truth differ in size")?;
-                Ok(pictures::thumbnail_from_image(&map, pictures::THUMB_WIDTH))
-            })();
+    let gt_path = gt_diffuse.map(|d| d.join(name)).filter(|p| p.is_file());
+    let (pred, gt) = match gt_path {
+        Some(gt_path) => {
+            let gt = stored(&gt_path);
+            let err = match (&pred, &gt) {
+                (Ok((p, _)), Ok((g, _))) => pictures::error_map_from_pair(p, g)
+                    .context("prediction and ground truth differ in size")
+                    .map(|map| pictures::thumbnail_from_image(&map, pictures::THUMB_WIDTH)),
+                (Err(e), _) | (_, Err(e)) => Err(anyhow::anyhow!("{e:#}")),
+            };
             pics.error = put("error", err, &mut problems);
+            (pred, Some(gt))
         }
+        None => (pred, None),
+    };
+    pics.clean = put(
+        "highlight-free",
+        pred.map(|s| thumb_from(s, rec.input_is_linear, 1.0)),
+        &mut problems,
+    );
+    if let Some(gt) = gt {
+        pics.gt = put("gt", gt.map(|s| thumb_from(s, false, 1.0)), &mut problems);
     }
     pics.problems = problems;
     pics
