@@ -170,7 +170,8 @@ pub fn chroma_from_cross_view(problem: &Problem, fraction: f64) -> Option<[f64; 
     let mut acc = vec![[0.0f64; 4]; n];
     let mut scratch = Vec::new();
     for view in &problem.views {
-        acc.par_iter_mut().for_each(|a| *a = [0.0; 4]);
+        // `acc` is zero here: the scatter writes only the view's seen vertices, and the update below
+        // clears them again after use, so a view costs its own vertices, not the whole mesh.
         scatter_to_vertices(
             view,
             &mut scratch,
@@ -192,26 +193,35 @@ pub fn chroma_from_cross_view(problem: &Problem, fraction: f64) -> Option<[f64; 
             |()| {},
         );
         let (positions, normals) = (&problem.positions, &problem.normals);
-        lo.par_iter_mut()
-            .zip(hi.par_iter_mut())
-            .zip(acc.par_iter())
+        lo.par_chunks_mut(64)
+            .zip(hi.par_chunks_mut(64))
+            .zip(acc.par_chunks_mut(64))
+            .zip(view.seen.par_iter())
             .enumerate()
-            .for_each(|(v, ((l, h), a))| {
-                // Half a pixel's weight at least (a vertex at the edge of a view's coverage is too noisy), and
-                // facing the camera: near the silhouette the mesh's error maps the backdrop or another part
-                // of the surface onto the vertex, and those differences are not along C.
-                let o = view_direction(widen(positions[v]), view.centre);
-                let n = widen(normals[v]);
-                let facing = o[0] * n[0] + o[1] * n[1] + o[2] * n[2];
-                if a[3] >= 0.5 && facing >= MIN_FACING {
-                    let m = [a[0] / a[3], a[1] / a[3], a[2] / a[3]];
-                    let lum = m[0] + m[1] + m[2];
-                    if lum < l[3] {
-                        *l = [m[0], m[1], m[2], lum];
+            .filter(|(_, (_, &bits))| bits != 0)
+            .for_each(|(word, (((lo, hi), acc), &bits))| {
+                for (i, ((l, h), a)) in lo.iter_mut().zip(hi).zip(acc).enumerate() {
+                    if bits >> i & 1 == 0 {
+                        continue;
                     }
-                    if lum > h[3] {
-                        *h = [m[0], m[1], m[2], lum];
+                    let v = 64 * word + i;
+                    // Half a pixel's weight at least (a vertex at the edge of a view's coverage is too
+                    // noisy), and facing the camera: near the silhouette the mesh's error maps the backdrop
+                    // or another part of the surface onto the vertex, and those differences are not along C.
+                    let o = view_direction(widen(positions[v]), view.centre);
+                    let n = widen(normals[v]);
+                    let facing = o[0] * n[0] + o[1] * n[1] + o[2] * n[2];
+                    if a[3] >= 0.5 && facing >= MIN_FACING {
+                        let m = [a[0] / a[3], a[1] / a[3], a[2] / a[3]];
+                        let lum = m[0] + m[1] + m[2];
+                        if lum < l[3] {
+                            *l = [m[0], m[1], m[2], lum];
+                        }
+                        if lum > h[3] {
+                            *h = [m[0], m[1], m[2], lum];
+                        }
                     }
+                    *a = [0.0; 4];
                 }
             });
     }
