@@ -1,7 +1,8 @@
 //! `hlr`: the highlight-removal stage for COLMAP workspaces.
 //!
 //! Owns the command line, progress and logging, reports and atomic output. The maths is `hlr-solver`, the files
-//! `colmap-io`; this crate only wires them together.
+//! `colmap-io`; this crate only wires them together. It also picks the process's allocator (`allocator.rs`,
+//! mimalloc with huge pages: the one place with unsafe code).
 
 mod allocator;
 mod cli;
