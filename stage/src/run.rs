@@ -345,6 +345,17 @@ fn separate_multiview(
         ));
         bar.inc(1);
     };
+    // At full resolution a view's outputs take seconds to make and write: the bar counts them.
+    let count = views.len();
+    let on_view = &mut |j: usize, chroma, view| {
+        let flow = on_view(j, chroma, view);
+        bar.set_message(format!(
+            "output images: {}/{count} views written ({})",
+            j + 1,
+            rec.images[views[j].image_index].name
+        ));
+        flow
+    };
     let sep = separate_into(&input, settings, on_iteration, on_view)
         .with_context(|| format!("separating the views of {}", ws.root.display()))?;
     bar.finish_and_clear();
