@@ -743,7 +743,10 @@ fn robust_stage(
             iterations: rs.iterations.div_ceil(2),
             ..rs
         };
-        result = robust_separation(&fine, chroma, &warm, Some(&result.diffuse), &mut on_round);
+        // The previous pass's g goes before the next pass starts (a scalar per sample of every view).
+        let start = std::mem::take(&mut result.diffuse);
+        drop(result);
+        result = robust_separation(&fine, chroma, &warm, Some(start), &mut on_round);
         history.append(&mut result.history);
         rounds += warm.iterations;
     }

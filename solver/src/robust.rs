@@ -147,16 +147,16 @@ fn add_view_to_vertices(
     );
 }
 
-fn normalised(sum: &[[f64; 4]], fallback: [f64; 3]) -> Vec<[f64; 3]> {
-    sum.par_iter()
-        .map(|a| {
-            if a[3] > 1e-9 {
-                [a[0] / a[3], a[1] / a[3], a[2] / a[3]]
-            } else {
-                fallback
-            }
-        })
-        .collect()
+/// `out[v]` = the mean of vertex `v`'s sums (`fallback` where its weight is nothing), in place: the diffuse of
+/// a round replaces the previous one without a second copy of the fine mesh's diffuse.
+fn normalise_into(sum: &[[f64; 4]], fallback: [f64; 3], out: &mut [[f64; 3]]) {
+    out.par_iter_mut().zip(sum).for_each(|(o, a)| {
+        *o = if a[3] > 1e-9 {
+            [a[0] / a[3], a[1] / a[3], a[2] / a[3]]
+        } else {
+            fallback
+        }
+    });
 }
 
 /// The light's chromaticity from cross-view differences: for every vertex seen (with enough weight) by two
@@ -447,24 +447,31 @@ pub fn robust_separation(
     problem: &Problem,
     chroma: [f64; 3],
     settings: &RobustSettings,
-    start: Option<&[[f64; 3]]>,
+    start: Option<Vec<[f64; 3]>>,
     on_round: &mut dyn FnMut(usize, &EnergyTerms),
 ) -> RobustResult {
     let mu = settings.prior;
     let total = problem.usable().max(1) as f64;
-    let all = vertex_means(problem, |_, v, s| (v.rgb[s].map(f64::from), 1.0));
-    let global = {
+    // The mean of all observations gives the fallback of unseen vertices and, without `start`, the first
+    // diffuse; its sums (four f64 per fine vertex) go before the rounds.
+    let (global, mut diffuse) = {
+        let all = vertex_means(problem, |_, v, s| (v.rgb[s].map(f64::from), 1.0));
         let s = all.iter().fold([0.0f64; 4], |mut a, b| {
             for k in 0..4 {
                 a[k] += b[k];
             }
             a
         });
-        [0, 1, 2].map(|k| s[k] / s[3].max(1e-9))
-    };
-    let mut diffuse = match start {
-        Some(d) if d.len() == problem.vertex_count() => d.to_vec(),
-        _ => normalised(&all, global),
+        let global = [0, 1, 2].map(|k| s[k] / s[3].max(1e-9));
+        let diffuse = match start {
+            Some(d) if d.len() == problem.vertex_count() => d,
+            _ => {
+                let mut d = vec![[0.0; 3]; problem.vertex_count()];
+                normalise_into(&all, global, &mut d);
+                d
+            }
+        };
+        (global, diffuse)
     };
     let mut history = Vec::with_capacity(settings.iterations + 1);
 
@@ -472,34 +479,38 @@ pub fn robust_separation(
     // the sums for the next diffuse (when `next`), then are dropped, so one view's round buffers live at a
     // time; the last pass keeps g (as f32) for the output. The sums are the same, added in the same order, as
     // a pass over all views' g and weights would give.
-    let pass_at = |diffuse: &[[f64; 3]], next: bool, keep_g: bool| -> Pass {
-        let mut pass = Pass {
-            sums: if next {
-                vec![[0.0f64; 4]; problem.vertex_count()]
-            } else {
-                Vec::new()
-            },
-            loss: 0.0,
-            g_sum: 0.0,
-            g: Vec::new(),
-        };
-        let mut scratch = Vec::new();
-        for view in &problem.views {
-            let r = view_round(view, diffuse, chroma, settings);
-            pass.loss += r.loss;
-            pass.g_sum += r.g_sum;
+    // `sums` is the previous pass's buffer, reused (zeroed) so that two never live at once.
+    let pass_at =
+        |diffuse: &[[f64; 3]], mut sums: Vec<[f64; 4]>, next: bool, keep_g: bool| -> Pass {
+            sums.clear();
             if next {
-                add_view_to_vertices(view, &mut scratch, &mut pass.sums, |s| {
-                    let i = view.rgb[s].map(f64::from);
-                    ([0, 1, 2].map(|k| i[k] - r.g[s] * chroma[k]), r.weight[s])
-                });
+                sums.resize(problem.vertex_count(), [0.0f64; 4]);
+            } else {
+                sums.shrink_to_fit();
             }
-            if keep_g {
-                pass.g.push(r.g.iter().map(|&x| x as f32).collect());
+            let mut pass = Pass {
+                sums,
+                loss: 0.0,
+                g_sum: 0.0,
+                g: Vec::new(),
+            };
+            let mut scratch = Vec::new();
+            for view in &problem.views {
+                let r = view_round(view, diffuse, chroma, settings);
+                pass.loss += r.loss;
+                pass.g_sum += r.g_sum;
+                if next {
+                    add_view_to_vertices(view, &mut scratch, &mut pass.sums, |s| {
+                        let i = view.rgb[s].map(f64::from);
+                        ([0, 1, 2].map(|k| i[k] - r.g[s] * chroma[k]), r.weight[s])
+                    });
+                }
+                if keep_g {
+                    pass.g.push(r.g.iter().map(|&x| x as f32).collect());
+                }
             }
-        }
-        pass
-    };
+            pass
+        };
     let terms_of = |pass: &Pass| -> EnergyTerms {
         let data = pass.loss / total;
         let nn = 2.0 * mu * pass.g_sum / total;
@@ -512,13 +523,14 @@ pub fn robust_separation(
     };
 
     let rounds = settings.iterations;
-    let mut pass = pass_at(&diffuse, rounds > 0, rounds == 0);
+    let mut pass = pass_at(&diffuse, Vec::new(), rounds > 0, rounds == 0);
     for round in 0..rounds {
         let terms = terms_of(&pass);
         on_round(round, &terms);
         history.push(terms);
-        diffuse = normalised(&pass.sums, global);
-        pass = pass_at(&diffuse, round + 1 < rounds, round + 1 == rounds);
+        normalise_into(&pass.sums, global, &mut diffuse);
+        let sums = std::mem::take(&mut pass.sums);
+        pass = pass_at(&diffuse, sums, round + 1 < rounds, round + 1 == rounds);
     }
     let terms = terms_of(&pass);
     on_round(rounds, &terms);
