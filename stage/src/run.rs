@@ -90,7 +90,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     };
 
     let t_read = Instant::now();
-    let views = load_views(&ws, &rec, encoding, quiet)?;
+    let mut views = load_views(&ws, &rec, encoding, quiet)?;
     let read_s = t_read.elapsed().as_secs_f64();
 
     let images: Vec<ImageRef<'_>> = views
@@ -186,6 +186,12 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     let t_write = Instant::now();
     write_model_and_mesh(&out, &ws, &sep, mesh.as_ref())?;
     let write_s = views_write_s + t_write.elapsed().as_secs_f64();
+    // The decoded inputs are done with (the report page reads the files): at full resolution they are
+    // gigabytes the page would otherwise add to.
+    drop(images);
+    for v in &mut views {
+        v.rgb = RgbImage::new(0, 0);
+    }
     let total_s = t_start.elapsed().as_secs_f64();
     let report = report_json(
         args,
