@@ -985,6 +985,22 @@ mod tests {
         (0..3).map(|k| point_at_pixel(cam, px[k], z[k])).collect()
     }
 
+    /// Whether some pixel centre `(i + 0.5, j + 0.5)` of a `size`×`size` image lies at least `margin`
+    /// pixels inside every edge of the triangle `px`.
+    fn holds_a_pixel_centre(px: [[f64; 2]; 3], size: u32, margin: f64) -> bool {
+        let inside = |c: [f64; 2]| {
+            let area2 = (px[1][0] - px[0][0]) * (px[2][1] - px[0][1])
+                - (px[1][1] - px[0][1]) * (px[2][0] - px[0][0]);
+            (0..3).all(|e| {
+                let (a, b) = (px[e], px[(e + 1) % 3]);
+                let len = ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2)).sqrt();
+                let side = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+                len > 0.0 && side * area2.signum() / len >= margin
+            })
+        };
+        (0..size * size).any(|idx| inside([(idx % size) as f64 + 0.5, (idx / size) as f64 + 0.5]))
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(64))]
 
@@ -1031,6 +1047,9 @@ mod tests {
             let cam = pinhole(64, 64, 60.0);
             let area2 = (px[1][0] - px[0][0]) * (px[2][1] - px[0][1]) - (px[1][1] - px[0][1]) * (px[2][0] - px[0][0]);
             prop_assume!(area2.abs() > 4.0);
+            // A sliver of that area can still miss every pixel centre: only triangles that hold one (a
+            // hundredth of a pixel inside every edge) must cover a pixel.
+            prop_assume!(holds_a_pixel_centre(px, 64, 0.01));
             // Build the triangle in camera coordinates, then move it to a world frame with a real pose.
             let r = rotation_about([0.3, -0.4, 1.0], angle);
             let t = [0.5, -1.0, 2.0];
