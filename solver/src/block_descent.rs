@@ -19,17 +19,26 @@
 //!
 //! Each block step is kept only if the objective (evaluated exactly from the moments) went down, so the
 //! objective never rises. The sweeps stop when one lowers it by less than `tolerance` (relative).
+//!
+//! Blocks 1 and 2 and every evaluation work on the moments summed over the views at the current `L`
+//! ([`crate::summed`]): the mesh's edges once instead of once per view that sees them. Only block 3 reads
+//! the views, and a new `L` sums them again. In block 1 the data terms are exactly quadratic, so its line
+//! search and its end point's objective come from Hessian products; that point is evaluated only where the
+//! chromaticity step from it is not kept.
 
 use rayon::prelude::*;
 
 use crate::adam::{project_chroma, StageReport};
-use crate::energy::{diffuse_radiance, dot3, EnergyTerms, Params, Problem, Weights};
+use crate::energy::{
+    diffuse_radiance, dot3, vertex_terms, EnergyTerms, Params, PixelSums, Problem, Weights,
+};
 use crate::error::SolverError;
 use crate::linalg::{inverse_spd, leading_eigenvector, solve_spd};
 use crate::model::{dot9, ReflectionModel};
-use crate::moments::{mirror_energy_and_gradient, project_off, stacked_model_and_diffuse, Moments};
+use crate::moments::Moments;
 use crate::reduce::{sum_over_chunks, VERTEX_CHUNK};
 use crate::sh::{shading_factors, SH_COUNT};
+use crate::summed::{ChromaSums, SummedMoments};
 
 /// The fast optimiser's settings.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -90,22 +99,58 @@ impl Scales {
     }
 }
 
+/// The objective at `params` from the moments summed at its lighting, and its gradient in `(a, k)` (4 per
+/// vertex): the same values as [`crate::moments::mirror_energy_and_gradient`] up to rounding. Fails if the
+/// objective is not finite.
 fn evaluate(
     problem: &Problem,
-    moments: &Moments,
+    summed: &SummedMoments<'_>,
     params: &Params,
     weights: Weights,
-    grad: &mut Params,
-) -> Result<EnergyTerms, SolverError> {
-    let terms = mirror_energy_and_gradient(problem, moments, params, weights, grad);
-    if terms.total.is_finite() {
-        Ok(terms)
-    } else {
-        Err(SolverError::Diverged {
+) -> Result<(EnergyTerms, Vec<[f64; 4]>), SolverError> {
+    let scales = Scales::new(problem, weights);
+    let (shading, diffuse) = diffuse_radiance(problem, params);
+    let data = summed.data_terms(&diffuse, &params.k, params.chroma, scales.a0, scales.b0);
+    let sums = PixelSums {
+        e0: data.e0,
+        osp: data.osp,
+        ..PixelSums::default()
+    };
+    let mut grad = params.zeros_like();
+    grad.k = data.grad_k;
+    // The L and C parts of `grad` stay incomplete (their data shares are not summed): only a and k are used.
+    let terms = vertex_terms(
+        problem,
+        ReflectionModel::Mirror,
+        params,
+        weights,
+        &shading,
+        &data.grad_d,
+        &sums,
+        &mut grad,
+    );
+    if !terms.total.is_finite() {
+        return Err(SolverError::Diverged {
             stage: ReflectionModel::Mirror.name(),
             iteration: 0,
-        })
+        });
     }
+    let ak = grad
+        .albedo
+        .iter()
+        .zip(&grad.k)
+        .map(|(a, &k)| [a[0], a[1], a[2], k])
+        .collect();
+    Ok((terms, ak))
+}
+
+/// `ℓ_lj = L(ω_lj)` for every view `j` and seen vertex `l`.
+fn mirror_radiances(moments: &Moments, light: &[f64; SH_COUNT]) -> Vec<Vec<f64>> {
+    moments
+        .views
+        .par_iter()
+        .map(|vm| vm.mirror_basis.iter().map(|y| dot9(light, y)).collect())
+        .collect()
 }
 
 /// Minimises the mirror stage's objective from `params` (changed in place) by block descent on `moments`
@@ -120,27 +165,55 @@ pub fn minimise_mirror(
     on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
 ) -> Result<StageReport, SolverError> {
     let started = std::time::Instant::now();
-    let mut grad = params.zeros_like();
-    let terms = evaluate(problem, moments, params, weights, &mut grad)?;
+    let initial = std::mem::replace(params, Params::zeros_like(params));
+    let summed = SummedMoments::from_moments(moments, &mirror_radiances(moments, &initial.light));
+    let (terms, grad) = evaluate(problem, &summed, &initial, weights)?;
     on_iteration(ReflectionModel::Mirror, 0, &terms);
     let mut history = vec![terms];
     let mut seconds = vec![started.elapsed().as_secs_f64()];
     let scales = Scales::new(problem, weights);
     let mut point = Point {
-        params: std::mem::replace(params, Params::zeros_like(params)),
+        params: initial,
         terms,
         grad,
+        summed,
     };
     let mut converged = false;
     let mut sweeps = 0;
     while sweeps < settings.max_sweeps {
         let start = point.terms.total;
-        albedo_specular_step(problem, moments, &mut point, weights, scales, settings)?;
-        if let Some(candidate) = chroma_step(problem, moments, &point.params, weights) {
-            point.try_replace(problem, moments, candidate, weights)?;
+        match albedo_specular_step(problem, &point, weights, scales, settings) {
+            // The (a, k) point's objective is known exactly from its quadratic, so it is evaluated only if
+            // the chromaticity step from it does not go lower still.
+            Some((moved, objective)) => {
+                let mut kept = false;
+                if let Some(candidate) = chroma_step(problem, &point.summed, &moved, weights) {
+                    kept = point.try_replace_below(problem, candidate, weights, objective)?;
+                }
+                if !kept {
+                    point.try_replace(problem, moved, weights)?;
+                }
+            }
+            None => {
+                if let Some(candidate) = chroma_step(problem, &point.summed, &point.params, weights)
+                {
+                    point.try_replace(problem, candidate, weights)?;
+                }
+            }
         }
         if let Some(candidate) = light_step(problem, moments, &point.params, weights) {
-            point.try_replace(problem, moments, candidate, weights)?;
+            // A new lighting changes every ℓ: the views are summed again, at the candidate's.
+            let summed =
+                SummedMoments::from_moments(moments, &mirror_radiances(moments, &candidate.light));
+            let (terms, grad) = evaluate(problem, &summed, &candidate, weights)?;
+            if terms.total < point.terms.total {
+                point = Point {
+                    params: candidate,
+                    terms,
+                    grad,
+                    summed,
+                };
+            }
         }
         sweeps += 1;
         on_iteration(ReflectionModel::Mirror, sweeps, &point.terms);
@@ -162,30 +235,41 @@ pub fn minimise_mirror(
     })
 }
 
-/// The current iterate with its objective and gradient.
-struct Point {
+/// The current iterate with its objective, its gradient in `(a, k)` and the moments summed at its
+/// lighting.
+struct Point<'m> {
     params: Params,
     terms: EnergyTerms,
-    grad: Params,
+    grad: Vec<[f64; 4]>,
+    summed: SummedMoments<'m>,
 }
 
-impl Point {
-    /// Moves to `candidate` if its objective is lower; says whether it did.
+impl Point<'_> {
+    /// Moves to `candidate` (at the same lighting) if its objective is lower; says whether it did.
     fn try_replace(
         &mut self,
         problem: &Problem,
-        moments: &Moments,
         candidate: Params,
         weights: Weights,
     ) -> Result<bool, SolverError> {
-        let mut grad = candidate.zeros_like();
-        let terms = evaluate(problem, moments, &candidate, weights, &mut grad)?;
-        if terms.total < self.terms.total {
-            *self = Point {
-                params: candidate,
-                terms,
-                grad,
-            };
+        let bound = self.terms.total;
+        self.try_replace_below(problem, candidate, weights, bound)
+    }
+
+    /// Moves to `candidate` (at the same lighting) if its objective is below `bound` and the current one;
+    /// says whether it did.
+    fn try_replace_below(
+        &mut self,
+        problem: &Problem,
+        candidate: Params,
+        weights: Weights,
+        bound: f64,
+    ) -> Result<bool, SolverError> {
+        let (terms, grad) = evaluate(problem, &self.summed, &candidate, weights)?;
+        if terms.total < bound.min(self.terms.total) {
+            self.params = candidate;
+            self.terms = terms;
+            self.grad = grad;
             Ok(true)
         } else {
             Ok(false)
@@ -193,159 +277,60 @@ impl Point {
     }
 }
 
-/// Per vertex `A_v = C s(n_v)` (the diffuse's factor of `a_v`, per channel), and per view and local vertex
-/// `L(ω_lj)`.
-fn linear_factors(
-    problem: &Problem,
-    moments: &Moments,
-    params: &Params,
-) -> (Vec<[f64; 3]>, Vec<Vec<f64>>) {
+/// Per vertex `A_v = C s(n_v)`, the diffuse's factor of `a_v` per channel.
+fn albedo_factors(problem: &Problem, params: &Params) -> Vec<[f64; 3]> {
     let c = params.chroma;
-    let light = &params.light;
     let (shading, _) = diffuse_radiance(problem, params);
-    let a: Vec<[f64; 3]> = shading.iter().map(|&s| c.map(|x| x * s)).collect();
-    let l = moments
-        .views
-        .iter()
-        .map(|vm| vm.mirror_basis.iter().map(|y| dot9(light, y)).collect())
-        .collect();
-    (a, l)
-}
-
-/// `H x` for the data terms' Hessian in `(a_v, k_v)` (4 per vertex) at fixed `L, C`.
-fn hessian_product(
-    moments: &Moments,
-    factor: &[[f64; 3]],
-    mirror: &[Vec<f64>],
-    chroma: [f64; 3],
-    scales: Scales,
-    x: &[[f64; 4]],
-) -> Vec<[f64; 4]> {
-    let shares: Vec<Vec<[f64; 4]>> = moments
-        .views
-        .par_iter()
-        .zip(mirror.par_iter())
-        .map(|(vm, lj)| {
-            let n = vm.vertices.len();
-            // [δm | δd] per seen vertex, then G applied to both in one pass.
-            let dmd: Vec<[f64; 6]> = vm
-                .vertices
-                .iter()
-                .zip(lj)
-                .map(|(&v, &lv)| {
-                    let (xv, av) = (x[v as usize], factor[v as usize]);
-                    let d = [0, 1, 2].map(|c| av[c] * xv[c]);
-                    stacked_model_and_diffuse(d, xv[3] * lv, chroma)
-                })
-                .collect();
-            let mut g = vec![[0.0; 6]; n];
-            vm.apply(&dmd, &mut g);
-            (0..n)
-                .map(|l| {
-                    let av = factor[vm.vertices[l] as usize];
-                    let gm = [g[l][0], g[l][1], g[l][2]];
-                    let pd = project_off(chroma, [g[l][3], g[l][4], g[l][5]]);
-                    let mut o = [0.0; 4];
-                    for c in 0..3 {
-                        o[c] = av[c] * (scales.a0 * gm[c] + scales.b0 * pd[c]);
-                    }
-                    o[3] = scales.a0 * lj[l] * dot3(gm, chroma);
-                    o
-                })
-                .collect()
-        })
-        .collect();
-    let mut out = vec![[0.0; 4]; x.len()];
-    for (vm, share) in moments.views.iter().zip(&shares) {
-        for (&v, o) in vm.vertices.iter().zip(share) {
-            for k in 0..4 {
-                out[v as usize][k] += o[k];
-            }
-        }
-    }
-    out
-}
-
-/// The exact 4×4 diagonal block of the data Hessian of every vertex.
-fn hessian_blocks(
-    moments: &Moments,
-    factor: &[[f64; 3]],
-    mirror: &[Vec<f64>],
-    chroma: [f64; 3],
-    scales: Scales,
-    vertex_count: usize,
-) -> Vec<[[f64; 4]; 4]> {
-    let cc = dot3(chroma, chroma);
-    let p = [0, 1, 2].map(|r| {
-        [0, 1, 2].map(|c| {
-            f64::from(u8::from(r == c))
-                - if cc > 0.0 {
-                    chroma[r] * chroma[c] / cc
-                } else {
-                    0.0
-                }
-        })
-    });
-    let mut blocks = vec![[[0.0; 4]; 4]; vertex_count];
-    for (vm, lj) in moments.views.iter().zip(mirror) {
-        for (l, &v) in vm.vertices.iter().enumerate() {
-            let row = vm.row_start[l]..vm.row_start[l + 1];
-            let g = row
-                .clone()
-                .find(|&e| vm.col[e] as usize == l)
-                .map_or(0.0, |e| vm.pair[e]);
-            let av = factor[v as usize];
-            let b = &mut blocks[v as usize];
-            for r in 0..3 {
-                for c in 0..3 {
-                    let data = if r == c { scales.a0 } else { 0.0 };
-                    b[r][c] += g * av[r] * av[c] * (data + scales.b0 * p[r][c]);
-                }
-                let ak = g * scales.a0 * av[r] * chroma[r] * lj[l];
-                b[r][3] += ak;
-                b[3][r] += ak;
-            }
-            b[3][3] += g * scales.a0 * lj[l] * lj[l] * cc;
-        }
-    }
-    blocks
+    shading.iter().map(|&s| c.map(|x| x * s)).collect()
 }
 
 /// Block 1: `(a, k)` by projected Newton: the entries at zero whose gradient pushes them below stay there,
 /// the others take a Newton step (block-preconditioned CG on the free entries), and the step is projected
-/// onto `a, k ≥ 0` and halved until the exact objective goes down.
+/// onto `a, k ≥ 0` and halved until the objective goes down.
 ///
-/// The iterates stay non-negative, so the `min(0, ·)²` terms of `a` and `k` are zero throughout; their
+/// The iterates stay non-negative, so the `min(0, ·)²` terms of `a` and `k` are zero after a step; their
 /// weight is 10⁴ times the data's curvature per vertex, so their own minimiser is within rounding of the
 /// bound anyway, and treating them as the bound they nearly are is what keeps Newton from thrashing
 /// between active sets (a semi-smooth Newton on the penalty does).
+///
+/// With `L` and `C` held the data terms are exactly quadratic in `(a, k)`, so every candidate of the line
+/// search and the next round's gradient come from one product with the summed Hessian
+/// ([`AlbedoSpecularHessian`]) instead of an evaluation on every view's moments. Returns the block's end
+/// point and its objective so computed (exact up to rounding) where it moved; the caller evaluates it on
+/// the moments before keeping it.
 fn albedo_specular_step(
     problem: &Problem,
-    moments: &Moments,
-    point: &mut Point,
+    point: &Point<'_>,
     weights: Weights,
     scales: Scales,
     settings: FastSettings,
-) -> Result<(), SolverError> {
+) -> Option<(Params, f64)> {
     let vcount = problem.vertex_count();
-    let (factor, mirror) = linear_factors(problem, moments, &point.params);
-    let chroma = point.params.chroma;
-    let blocks = hessian_blocks(moments, &factor, &mirror, chroma, scales, vcount);
-    let product = |y: &[[f64; 4]]| hessian_product(moments, &factor, &mirror, chroma, scales, y);
-    let unpack = |params: &Params| -> Vec<[f64; 4]> {
-        (0..vcount)
-            .map(|v| {
-                let a = params.albedo[v];
-                [a[0], a[1], a[2], params.k[v]]
-            })
-            .collect()
-    };
+    let factor = albedo_factors(problem, &point.params);
+    let hessian = point
+        .summed
+        .hessian(&factor, point.params.chroma, scales.a0, scales.b0);
+    let blocks = hessian.diagonal_blocks();
+    // The non-negativity terms of `a` and `k` (eq. 17-19): weight per entry and gradient factor.
+    let inv_v = 1.0 / vcount.max(1) as f64;
+    let nn_value = weights.nn * inv_v;
+    let nn_slope = 2.0 * nn_value;
+    let mut x: Vec<[f64; 4]> = point
+        .params
+        .albedo
+        .par_iter()
+        .zip(point.params.k.par_iter())
+        .map(|(a, &k)| [a[0], a[1], a[2], k])
+        .collect();
+    let mut g = point.grad.clone();
+    let mut total = point.terms.total;
+    let mut moved = false;
     for _ in 0..settings.newton_rounds {
-        let x = unpack(&point.params);
-        let g = unpack(&point.grad);
         // Bertsekas' ε-active set: an entry near the bound whose gradient pushes it down is held there, so
         // that a Newton step does not carry it far below and lose the step to the projection.
         let eps = (0..vcount)
+            .into_par_iter()
+            .with_min_len(VERTEX_CHUNK)
             .map(|v| {
                 (0..4)
                     .map(|k| {
@@ -354,10 +339,13 @@ fn albedo_specular_step(
                     })
                     .fold(0.0, f64::max)
             })
-            .fold(0.0, f64::max)
+            .reduce(|| 0.0, f64::max)
             .min(1e-3);
-        let free: Vec<[bool; 4]> = (0..vcount)
-            .map(|v| [0, 1, 2, 3].map(|k| x[v][k] > eps || g[v][k] < 0.0))
+        let free: Vec<[bool; 4]> = x
+            .par_iter()
+            .zip(g.par_iter())
+            .with_min_len(VERTEX_CHUNK)
+            .map(|(xv, gv)| [0, 1, 2, 3].map(|k| xv[k] > eps || gv[k] < 0.0))
             .collect();
         // Levenberg-Marquardt damping of `DAMPING` times each entry's own curvature (see `DAMPING`).
         let damping = |v: usize, k: usize| DAMPING * blocks[v][k][k];
@@ -399,38 +387,69 @@ fn albedo_specular_step(
                 })
                 .collect()
         };
-        let restrict = |y: &mut [[f64; 4]]| {
-            for (yv, fv) in y.iter_mut().zip(&free) {
-                for k in 0..4 {
-                    if !fv[k] {
-                        yv[k] = 0.0;
-                    }
-                }
-            }
-        };
         let system = |y: &[[f64; 4]]| -> Vec<[f64; 4]> {
-            let mut h = product(y);
-            for (v, hv) in h.iter_mut().enumerate() {
-                for k in 0..4 {
-                    hv[k] += damping(v, k) * y[v][k];
-                }
-            }
-            restrict(&mut h);
+            let mut h = hessian.product(y);
+            h.par_iter_mut()
+                .enumerate()
+                .with_min_len(VERTEX_CHUNK)
+                .for_each(|(v, hv)| {
+                    for k in 0..4 {
+                        hv[k] = if free[v][k] {
+                            hv[k] + damping(v, k) * y[v][k]
+                        } else {
+                            0.0
+                        };
+                    }
+                });
             h
         };
-        let mut rhs: Vec<[f64; 4]> = g.iter().map(|gv| gv.map(|e| -e)).collect();
-        restrict(&mut rhs);
+        let rhs: Vec<[f64; 4]> = g
+            .par_iter()
+            .zip(free.par_iter())
+            .with_min_len(VERTEX_CHUNK)
+            .map(|(gv, fv)| [0, 1, 2, 3].map(|k| if fv[k] { -gv[k] } else { 0.0 }))
+            .collect();
         let delta = conjugate_gradients(&system, &precondition, &rhs, settings.cg_iterations);
+        // The data part of the objective and gradient at `x`: the non-negativity terms taken out.
+        let nn_x = nn_value
+            * sum_over_chunks(vcount, VERTEX_CHUNK, |range| {
+                [x[range]
+                    .iter()
+                    .flatten()
+                    .map(|e| e.min(0.0).powi(2))
+                    .sum::<f64>()]
+            })[0];
+        let g_data: Vec<[f64; 4]> = x
+            .par_iter()
+            .zip(g.par_iter())
+            .with_min_len(VERTEX_CHUNK)
+            .map(|(xv, gv)| [0, 1, 2, 3].map(|k| gv[k] - nn_slope * xv[k].min(0.0)))
+            .collect();
         let mut improved = false;
         for t in [1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.015625] {
-            let mut candidate = point.params.clone();
-            for v in 0..vcount {
-                let y = [0, 1, 2, 3].map(|k| (x[v][k] + t * delta[v][k]).max(0.0));
-                candidate.albedo[v] = [y[0], y[1], y[2]];
-                candidate.k[v] = y[3];
-            }
-            if point.try_replace(problem, moments, candidate, weights)? {
+            let step: Vec<[f64; 4]> = x
+                .par_iter()
+                .zip(delta.par_iter())
+                .with_min_len(VERTEX_CHUNK)
+                .map(|(xv, dv)| [0, 1, 2, 3].map(|k| (xv[k] + t * dv[k]).max(0.0) - xv[k]))
+                .collect();
+            let h_step = hessian.product(&step);
+            // Exact for a quadratic; the candidate is non-negative, so its own non-negativity terms are 0.
+            let candidate = total - nn_x + dot4(&g_data, &step) + 0.5 * dot4(&step, &h_step);
+            if candidate < total {
+                x.par_iter_mut()
+                    .zip(g.par_iter_mut())
+                    .enumerate()
+                    .with_min_len(VERTEX_CHUNK)
+                    .for_each(|(v, (xv, gv))| {
+                        for k in 0..4 {
+                            xv[k] += step[v][k];
+                            gv[k] = g_data[v][k] + h_step[v][k];
+                        }
+                    });
+                total = candidate;
                 improved = true;
+                moved = true;
                 break;
             }
         }
@@ -438,7 +457,15 @@ fn albedo_specular_step(
             break;
         }
     }
-    Ok(())
+    if !moved {
+        return None;
+    }
+    let mut candidate = point.params.clone();
+    for (v, xv) in x.iter().enumerate() {
+        candidate.albedo[v] = [xv[0], xv[1], xv[2]];
+        candidate.k[v] = xv[3];
+    }
+    Some((candidate, total))
 }
 
 /// `Σ ⟨a_i, b_i⟩`, summed in fixed chunks (bit-identical for any thread count).
@@ -523,52 +550,19 @@ fn keep_diffuse(params: &mut Params, diffuse: &[[f64; 3]], shading: &[f64]) {
 /// Block 2: the chromaticity with the diffuse radiance held (see the module documentation).
 fn chroma_step(
     problem: &Problem,
-    moments: &Moments,
+    summed: &SummedMoments<'_>,
     params: &Params,
     weights: Weights,
 ) -> Option<Params> {
     let n = problem.usable().max(1) as f64;
     let chroma = params.chroma;
-    let light = &params.light;
     let (shading, diffuse) = diffuse_radiance(problem, params);
-    // Per view: β = Σ σ (G d − b), α = Σ σ (G σ), U = Σ_x (I − D)(I − D)ᵀ.
-    let parts: Vec<([f64; 3], f64, [[f64; 3]; 3])> = moments
-        .views
-        .par_iter()
-        .map(|vm| {
-            let m = vm.vertices.len();
-            let d: Vec<[f64; 3]> = vm.vertices.iter().map(|&v| diffuse[v as usize]).collect();
-            let sigma: Vec<[f64; 1]> = vm
-                .vertices
-                .iter()
-                .zip(&vm.mirror_basis)
-                .map(|(&v, y)| [params.k[v as usize] * dot9(light, y)])
-                .collect();
-            let mut gd = vec![[0.0; 3]; m];
-            let mut gs = vec![[0.0; 1]; m];
-            vm.apply(&d, &mut gd);
-            vm.apply(&sigma, &mut gs);
-            let (mut beta, mut alpha) = ([0.0; 3], 0.0);
-            for l in 0..m {
-                let b = vm.b[l];
-                for c in 0..3 {
-                    beta[c] += sigma[l][0] * (gd[l][c] - b[c]);
-                }
-                alpha += sigma[l][0] * gs[l][0];
-            }
-            (beta, alpha, vm.residual_second_moment(&d, &gd))
-        })
-        .collect();
-    let (mut beta, mut alpha, mut u) = ([0.0; 3], 0.0, [[0.0; 3]; 3]);
-    for (b, a, uu) in &parts {
-        for r in 0..3 {
-            beta[r] += b[r];
-            for c in 0..3 {
-                u[r][c] += uu[r][c];
-            }
-        }
-        alpha += a;
-    }
+    // β = Σ σ (G d − b), α = Σ σ (G σ), U = Σ_x (I − D)(I − D)ᵀ over the views.
+    let ChromaSums {
+        beta,
+        alpha,
+        residual: u,
+    } = summed.chroma_sums(&diffuse, &params.k);
     let w0 = weights.data / (3.0 * n);
     let wo = weights.osp / n;
     let specular = alpha > 1e-300 && w0 > 0.0;

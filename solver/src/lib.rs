@@ -41,6 +41,8 @@ pub mod samples;
 pub mod sh;
 /// Midpoint subdivision of the mesh to about one vertex per pixel.
 pub mod subdivide;
+/// The mirror stage's moments summed over the views at one lighting: objective, `(a, k)` Hessian, chroma sums.
+pub mod summed;
 #[cfg(test)]
 #[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
 mod test_scene;

@@ -41,6 +41,9 @@ pub struct ViewMoments {
     pub mirror_basis: Vec<[f64; SH_COUNT]>,
     /// `S_j = Σ_x I_x I_xᵀ`.
     pub second: [[f64; 3]; 3],
+    /// The entry of [`Moments::col`] (the mesh's adjacency) that each local entry `col`/`pair` is: where
+    /// its weight goes when the views are summed ([`crate::hessian`]).
+    pub global: Vec<u32>,
 }
 
 impl ViewMoments {
@@ -81,6 +84,11 @@ impl ViewMoments {
 pub struct Moments {
     /// One per view of the problem, in order.
     pub views: Vec<ViewMoments>,
+    /// The mesh's adjacency ([`adjacency_from_faces`]): row `v` is `col[row_start[v]..row_start[v + 1]]`,
+    /// the sparsity of `Σ_j G_j`.
+    pub row_start: Vec<usize>,
+    /// Column (global vertex id) of each adjacency entry.
+    pub col: Vec<u32>,
 }
 
 /// Each vertex's neighbours across the faces, itself included, sorted: the sparsity of every `G`.
@@ -122,15 +130,34 @@ impl Moments {
     pub fn from_problem(problem: &Problem, faces: &[[u32; 3]]) -> Moments {
         let vertex_count = problem.vertex_count();
         let (start, col) = adjacency_from_faces(vertex_count, faces);
+        // Dense per-vertex scratch, reused from view to view (zeroed after each): megabytes per view at the
+        // paper size, whose fresh pages would otherwise be faulted in again for every view.
+        let scratch = || {
+            (
+                vec![0.0f64; col.len()],
+                vec![[0.0f64; 3]; vertex_count],
+                vec![u32::MAX; vertex_count],
+            )
+        };
         let views = problem
             .views
             .par_iter()
-            .map(|view| {
-                let mut pair = vec![0.0f64; col.len()];
-                let mut b = vec![[0.0f64; 3]; vertex_count];
+            .map_init(scratch, |(pair, b, local), view| {
                 let mut second = [[0.0f64; 3]; 3];
+                // Neighbouring pixels mostly lie on the same triangle (samples run in pixel order): its nine
+                // slots in the adjacency are looked up once per run of such pixels, not once per pixel.
+                let mut run: Option<([u32; 3], [Option<usize>; 9])> = None;
                 for s in 0..view.len() {
                     let ids = view.vertex_ids(s);
+                    let slots = match run {
+                        Some((last, slots)) if last == ids => slots,
+                        _ => {
+                            let slots =
+                                std::array::from_fn(|e| slot(&start, &col, ids[e / 3], ids[e % 3]));
+                            run = Some((ids, slots));
+                            slots
+                        }
+                    };
                     let w = view.weights(s);
                     let i = widen(view.rgb[s]);
                     for t in 0..3 {
@@ -138,7 +165,7 @@ impl Moments {
                             b[ids[t] as usize][c] += w[t] * i[c];
                         }
                         for u in 0..3 {
-                            if let Some(e) = slot(&start, &col, ids[t], ids[u]) {
+                            if let Some(e) = slots[3 * t + u] {
                                 pair[e] += w[t] * w[u];
                             }
                         }
@@ -153,7 +180,6 @@ impl Moments {
                 let vertices: Vec<u32> = (0..vertex_count as u32)
                     .filter(|&v| view.is_seen(v as usize))
                     .collect();
-                let mut local = vec![u32::MAX; vertex_count];
                 for (l, &v) in vertices.iter().enumerate() {
                     local[v as usize] = l as u32;
                 }
@@ -169,6 +195,7 @@ impl Moments {
                         if pair[e] != 0.0 && u != u32::MAX {
                             out.col.push(u);
                             out.pair.push(pair[e]);
+                            out.global.push(e as u32);
                         }
                     }
                     out.row_start.push(out.col.len());
@@ -179,11 +206,20 @@ impl Moments {
                         view.centre,
                     )));
                 }
+                for &v in &vertices {
+                    local[v as usize] = u32::MAX;
+                    b[v as usize] = [0.0; 3];
+                    pair[start[v as usize]..start[v as usize + 1]].fill(0.0);
+                }
                 out.vertices = vertices;
                 out
             })
             .collect();
-        Moments { views }
+        Moments {
+            views,
+            row_start: start,
+            col,
+        }
     }
 }
 
