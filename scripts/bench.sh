@@ -405,6 +405,13 @@ if [ "$do_runs" = 1 ] && [ "$do_race" = 1 ] && [ -n "$optimizer_default" ]; then
         ok=1
         for opt in adam fast; do
           log "$label: stage-1 race $k/$n --optimizer $opt --threads $t"
+          # An untimed run of the same command just before the timed one (hyperfine's --warmup, per
+          # run): on this VM memory left free for two seconds goes back to the host (free page
+          # reporting), and the next process to touch it pays a host fault per page, which puts up to
+          # 0.3 s on a run under a second (BENCHMARKS.md, "Warm runs"). Both optimisers get the same.
+          rm -rf "$dir/race-$opt" "$dir/race-$opt.partial"
+          "$hlr" run --workspace "$ws" --out "$dir/race-$opt" -q --model mirror --optimizer "$opt" \
+            --threads "$t" >/dev/null 2>&1 || true
           rm -rf "$dir/race-$opt" "$dir/race-$opt.partial"
           if ! measured "$dir/race.time" "$dir/race-$opt.log" "$hlr" run --workspace "$ws" --out "$dir/race-$opt" \
             -q --model mirror --optimizer "$opt" --threads "$t" || [ "$m_rc" != 0 ]; then
@@ -490,7 +497,8 @@ if [ ${#race_rows[@]} -gt 0 ]; then
   emit "(the paper's, to its stopping rule) with its final objective, steps and stage wall time; the fast optimiser's"
   emit "wall time to first reach an objective no higher than Adam's final one (and Adam's time over it), and where it"
   emit "stops; \`hlr eval\` of the two mirror-removed outputs (RMSE×100 / SSIM, mean over views). Medians over the runs;"
-  emit "times from lighting.json (stages[0].seconds), from the stage's start, its moments included:"
+  emit "times from lighting.json (stages[0].seconds), from the stage's start, its moments included; each timed run right"
+  emit "after an untimed one of the same command (see \"Warm runs\"):"
   emit ""
   emit "| size | threads | runs | Adam: objective, steps, time | fast: time to Adam's objective | fast: final objective, sweeps, time | Adam RMSE×100 / SSIM | fast RMSE×100 / SSIM | status |"
   emit "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"
