@@ -571,15 +571,11 @@ pub fn energy(
 #[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
 mod tests {
     use super::*;
-    use crate::test_scene::{small_problem, Rng};
+    use crate::test_scene::{random_light, small_problem, Rng};
 
     fn random_params(problem: &Problem, model: ReflectionModel, rng: &mut Rng) -> Params {
         let v = problem.vertex_count();
-        let mut light = [0.0; SH_COUNT];
-        light[0] = 1.0;
-        for l in light.iter_mut().skip(1) {
-            *l = rng.range(-0.8, 0.8);
-        }
+        let light = random_light(rng, 0.8);
         Params {
             light,
             chroma: [

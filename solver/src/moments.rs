@@ -390,7 +390,7 @@ mod tests {
     use super::*;
     use crate::energy::{energy_and_gradient, Scratch};
     use crate::icosphere::icosphere;
-    use crate::test_scene::{problem_with_random_images, Rng};
+    use crate::test_scene::{problem_with_random_images, random_mirror_params, Rng};
 
     #[test]
     fn adjacency_is_symmetric_and_holds_the_diagonal() {
@@ -413,22 +413,15 @@ mod tests {
         let problem = problem_with_random_images(11, levels, 3, 24);
         let (_, faces) = icosphere(levels);
         let moments = Moments::from_problem(&problem, &faces);
-        let mut rng = Rng::new(5);
+        let params = random_mirror_params(
+            &problem,
+            &mut Rng::new(5),
+            0.6,
+            [0.8, 0.5, 0.3],
+            (-0.2, 1.0),
+            (-0.2, 0.8),
+        );
         let v = problem.vertex_count();
-        let mut light = [0.0; SH_COUNT];
-        light[0] = 1.0;
-        for l in light.iter_mut().skip(1) {
-            *l = rng.range(-0.6, 0.6);
-        }
-        let params = Params {
-            light,
-            chroma: [0.8, 0.5, 0.3],
-            albedo: (0..v)
-                .map(|_| [0, 1, 2].map(|_| rng.range(-0.2, 1.0)))
-                .collect(),
-            k: (0..v).map(|_| rng.range(-0.2, 0.8)).collect(),
-            g: Vec::new(),
-        };
         let weights = Weights {
             data: 1.0,
             nn: 10.0,

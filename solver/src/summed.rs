@@ -393,8 +393,7 @@ mod tests {
     use crate::icosphere::icosphere;
     use crate::model::dot9;
     use crate::moments::mirror_energy_and_gradient;
-    use crate::sh::SH_COUNT;
-    use crate::test_scene::{problem_with_random_images, Rng};
+    use crate::test_scene::{problem_with_random_images, random_mirror_params, Rng};
 
     const WEIGHTS: Weights = Weights {
         data: 1.0,
@@ -409,22 +408,14 @@ mod tests {
         let problem = problem_with_random_images(7, levels, 4, 24);
         let (_, faces) = icosphere(levels);
         let moments = Moments::from_problem(&problem, &faces);
-        let mut rng = Rng::new(3);
-        let v = problem.vertex_count();
-        let mut light = [0.0; SH_COUNT];
-        light[0] = 1.0;
-        for l in light.iter_mut().skip(1) {
-            *l = rng.range(-0.5, 0.5);
-        }
-        let params = Params {
-            light,
-            chroma: [0.7, 0.55, 0.45],
-            albedo: (0..v)
-                .map(|_| [0, 1, 2].map(|_| rng.range(0.2, 1.0)))
-                .collect(),
-            k: (0..v).map(|_| rng.range(0.2, 0.8)).collect(),
-            g: Vec::new(),
-        };
+        let params = random_mirror_params(
+            &problem,
+            &mut Rng::new(3),
+            0.5,
+            [0.7, 0.55, 0.45],
+            (0.2, 1.0),
+            (0.2, 0.8),
+        );
         (problem, moments, params)
     }
 

@@ -5,7 +5,7 @@
 use colmap_io::pose::quaternion_from_matrix;
 use colmap_io::{Camera, CameraModel, Rigid3};
 
-use crate::energy::Problem;
+use crate::energy::{Params, Problem};
 use crate::raster::{raster_from_mesh, RasterOptions};
 use crate::samples::{view_samples_from_raster, ImageRef};
 use crate::sh::{fibonacci_sphere, sh_basis, SH_COUNT};
@@ -179,6 +179,38 @@ pub struct ModelScene {
     pub k: Vec<f64>,
     /// Image side.
     pub size: u32,
+}
+
+/// SH lighting with a unit constant term and the other coefficients uniform in `±spread`.
+pub fn random_light(rng: &mut Rng, spread: f64) -> [f64; SH_COUNT] {
+    let mut light = [0.0; SH_COUNT];
+    light[0] = 1.0;
+    for l in light.iter_mut().skip(1) {
+        *l = rng.range(-spread, spread);
+    }
+    light
+}
+
+/// Mirror-stage parameters for `problem`: a [`random_light`] of `spread`, the chromaticity `chroma`, every albedo channel uniform in `albedo` and every `k`
+/// in `k`.
+pub fn random_mirror_params(
+    problem: &Problem,
+    rng: &mut Rng,
+    spread: f64,
+    chroma: [f64; 3],
+    albedo: (f64, f64),
+    k: (f64, f64),
+) -> Params {
+    let v = problem.vertex_count();
+    Params {
+        light: random_light(rng, spread),
+        chroma,
+        albedo: (0..v)
+            .map(|_| [0, 1, 2].map(|_| rng.range(albedo.0, albedo.1)))
+            .collect(),
+        k: (0..v).map(|_| rng.range(k.0, k.1)).collect(),
+        g: Vec::new(),
+    }
 }
 
 /// An icosphere of `levels` subdivisions seen by `views` pinhole views of `size`² px, rendered with a smooth
