@@ -42,7 +42,7 @@ pub struct ViewMoments {
     /// `S_j = Σ_x I_x I_xᵀ`.
     pub second: [[f64; 3]; 3],
     /// The entry of [`Moments::col`] (the mesh's adjacency) that each local entry `col`/`pair` is: where
-    /// its weight goes when the views are summed ([`crate::hessian`]).
+    /// its weight goes when the views are summed ([`crate::summed`]).
     pub global: Vec<u32>,
 }
 
