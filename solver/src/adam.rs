@@ -1,4 +1,4 @@
-//! The paper's optimiser (section 4.4): full-batch Adam (Kingma & Ba 2015, the paper's ref. [47]) over every
+//! The paper's optimiser (section 4.4): full-batch Adam (Kingma & Ba 2015, the paper's ref. \[47\]) over every
 //! parameter block, with the chromaticity projected back onto `‖C‖ = 1, C ≥ 0` after each step, and the
 //! stopping rule DESIGN.md fixes for "stop when the change of the objective falls below 1e-3".
 

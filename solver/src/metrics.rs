@@ -468,7 +468,7 @@ pub fn specular_leak(
 /// Mean, median, SD and RSD of per-view scores; `None` for no values.
 ///
 /// The SD is the population one (divides by n, numpy's `np.std` default). The paper's Table 2 cannot tell
-/// the two apart: its RSDs equal its SDs over Table 1's means (e.g. RMSE of [29]: 0.0668 / 4.4932 × 100 =
+/// the two apart: its RSDs equal its SDs over Table 1's means (e.g. RMSE of \[29\]: 0.0668 / 4.4932 × 100 =
 /// 1.487 ≈ 1.4864), whichever divisor was used. Note that its SSIM SD column is scaled ×100 as well
 /// (0.016285 printed as 1.6285, RSD 1.7534 = 0.016285 / 0.9287 × 100); callers scale for display.
 pub fn summary_from_values(values: &[f64]) -> Option<Summary> {

@@ -3,7 +3,7 @@
 //!
 //! How it works, and the decisions behind it:
 //! - Vertices go to camera coordinates (`x_cam = R x_world + t`, COLMAP's world-to-camera pose) and through
-//!   the camera's full model with distortion ([`Camera::project`]). Triangle edges are then drawn straight
+//!   the camera's full model with distortion ([`Camera::project`](colmap_io::Camera::project)). Triangle edges are then drawn straight
 //!   in the distorted pixel space. That is exact for PINHOLE / SIMPLE_PINHOLE (the undistorted dense
 //!   workspace) and an approximation for distorted models: the true image of an edge is a curve, and the
 //!   deviation is second order in the triangle's pixel size times the distortion's curvature, far below a

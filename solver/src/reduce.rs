@@ -2,9 +2,9 @@
 //! energies and gradients are bit-identical whatever the number of threads (rayon's work stealing only
 //! changes which thread does a chunk, never how the partial results are added up).
 //!
-//! Two shapes: sums over an index range cut in fixed chunks ([`sum_over_chunks`]), and the per-vertex scatter
-//! of per-pixel contributions ([`scatter_to_vertices`]): each sample chunk adds its contributions into a
-//! small buffer indexed like its chunk table ([`ViewSamples::chunk_table`]), and the buffers of a batch of
+//! Two shapes: sums over an index range cut in fixed chunks ([`sum_over_chunks`](crate::reduce::sum_over_chunks)), and the per-vertex scatter
+//! of per-pixel contributions ([`scatter_to_vertices`](crate::reduce::scatter_to_vertices)): each sample chunk adds its contributions into a
+//! small buffer indexed like its chunk table ([`ViewSamples::chunk_table`](crate::samples::ViewSamples::chunk_table)), and the buffers of a batch of
 //! chunks are then added into the dense per-vertex array, in parallel over vertex blocks but, for every
 //! vertex, in chunk order.
 

@@ -11,7 +11,7 @@
 //!
 //! It is solved by alternating closed forms, which makes it fast and free of learning rates:
 //! - given `D`, each pixel's `g = max(0, ⟨I − D, C⟩ − μ)` (‖C‖ = 1): the soft threshold that minimises
-//!   `(⟨I − D, C⟩ − g)² + 2μ g` over `g ≥ 0` ([`specular_from_residual`]);
+//!   `(⟨I − D, C⟩ − g)² + 2μ g` over `g ≥ 0` ([`specular_from_residual`](crate::robust::specular_from_residual));
 //! - given `g`, each vertex's diffuse is the barycentric-weighted mean of `I − g C` over all its
 //!   observations, every observation weighted by the Huber weight of its residual (one IRLS step), so that
 //!   pixels the mesh maps to the wrong surface point (misregistration, silhouettes, dents) count less.
@@ -20,7 +20,7 @@
 //! its minimum; starting from the mean of all observations (above the answer), it descends geometrically.
 //!
 //! The light's chromaticity `C` is estimated before, from the cross-view differences of every fine vertex
-//! ([`chroma_from_cross_view`]): a surface point seen with and without its highlight differs by `g C` alone,
+//! ([`chroma_from_cross_view`](crate::robust::chroma_from_cross_view)): a surface point seen with and without its highlight differs by `g C` alone,
 //! so the largest such differences point along `C`, whatever the surface's own colour.
 
 use rayon::prelude::*;

@@ -4,14 +4,14 @@
 //!
 //! Layout, chosen for memory (12 views of 24 Mpixel must fit) and for deterministic parallel sums:
 //! - Struct of arrays, one entry per usable pixel, in pixel order (row-major, top row first).
-//! - Samples are cut into fixed chunks of [`SAMPLE_CHUNK`]. Each chunk keeps the sorted list of the global
+//! - Samples are cut into fixed chunks of [`SAMPLE_CHUNK`](crate::samples::SAMPLE_CHUNK). Each chunk keeps the sorted list of the global
 //!   vertex ids its triangles use (`chunk_vertices`), and a sample stores its triangle's three vertices as
 //!   `u16` indices into that list: 6 bytes instead of 12, and a chunk's per-vertex sums (gradients) land in
 //!   a small dense buffer that is later merged into the global arrays in chunk order (see
 //!   [`crate::reduce`]), which is what makes the results independent of the thread count.
 //! - Barycentrics keep the weights of the face's vertices 1 and 2 (`w0 = 1 − w1 − w2`), as the raster does.
 //! - Per (view, vertex) directions `o_vj` and `ω_vj` are not stored: they are recomputed on the fly from the
-//!   vertex, its normal and the camera centre ([`view_direction`], [`mirror_direction`]), only for the
+//!   vertex, its normal and the camera centre ([`view_direction`](crate::samples::view_direction), [`mirror_direction`](crate::samples::mirror_direction)), only for the
 //!   vertices the view sees (a bitset per view). That costs a few flops per vertex and iteration and no
 //!   memory at all.
 //! - Saturated (or non-finite) covered pixels are excluded from every data term but remembered, with their

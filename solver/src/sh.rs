@@ -4,7 +4,7 @@
 //! Nine coefficients, flat index `l*l + l + m` (so `[Y00, Y1-1, Y10, Y11, Y2-2, Y2-1, Y20, Y21, Y22]`), with
 //! the standard real normalisation (orthonormal on the unit sphere: ∫ Y_i Y_j dω = δ_ij). The shading uses
 //! the clamped-cosine factors of Ramamoorthi & Hanrahan (2001, "An efficient representation for irradiance
-//! environment maps", the paper's ref. [51]): by the Funk–Hecke theorem ∫ max(0, n·ω) Y_lm(ω) dω = Â_l Y_lm(n)
+//! environment maps", the paper's ref. \[51\]): by the Funk–Hecke theorem ∫ max(0, n·ω) Y_lm(ω) dω = Â_l Y_lm(n)
 //! with Â_0 = π, Â_1 = 2π/3, Â_2 = π/4, so for a lighting of order ≤ 2 the shading below is the exact
 //! irradiance, not an approximation.
 

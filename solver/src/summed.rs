@@ -16,7 +16,7 @@
 //! `U = S − Σ_v (B0_v d_vᵀ + d_v B0_vᵀ) + Σ_vu S0_vu d_v d_uᵀ`. So the objective, its gradient in
 //! `(a, k)`, the `(a, k)` Hessian and the chromaticity's sums cost the mesh's edges once, not once per view
 //! that sees them (at the paper size about five times fewer entries, and no gather and scatter through each
-//! view's numbering). Only a change of `L` needs the views again: [`SummedMoments::from_moments`].
+//! view's numbering). Only a change of `L` needs the views again: [`SummedMoments::from_moments`](crate::summed::SummedMoments::from_moments).
 
 use rayon::prelude::*;
 

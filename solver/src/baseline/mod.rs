@@ -1,12 +1,12 @@
 //! Single-image highlight removal, the baselines the multi-view method is compared against: Yang, Wang and
-//! Ahuja 2010 ([`yang2010()`]), Shen and Zheng 2013 ([`shen2013()`]) and Souza et al. 2018 ([`souza2018()`]).
+//! Ahuja 2010 ([`yang2010()`](crate::baseline::yang2010())), Shen and Zheng 2013 ([`shen2013()`](crate::baseline::shen2013())) and Souza et al. 2018 ([`souza2018()`](crate::baseline::souza2018())).
 //!
 //! Every method here takes one linear RGB image (`f32`, interleaved `[r, g, b, ...]`, row-major, top row
 //! first, the layout of [`ImageRef`]) and returns its diffuse (highlight-free) and specular parts, both in the
 //! same layout, with `diffuse + specular == input` for every valid pixel. All three assume a white
-//! illuminant (the specular part is grey); [`Baseline::separate`] lifts that assumption the usual way: it
+//! illuminant (the specular part is grey); [`Baseline::separate`](crate::baseline::Baseline::separate) lifts that assumption the usual way: it
 //! divides the image by the illuminant chromaticity (given, or estimated with
-//! [`estimate_illuminant_iic`]), runs the method, and multiplies both parts back.
+//! [`estimate_illuminant_iic`](crate::baseline::estimate_illuminant_iic)), runs the method, and multiplies both parts back.
 //!
 //! Input values that are negative or not finite are read as 0 (a pixel with such a value contributes to no
 //! statistic), so the methods never panic on odd data; the returned parts hold the cleaned values.
