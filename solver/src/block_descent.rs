@@ -182,24 +182,19 @@ pub fn minimise_mirror(
     let mut sweeps = 0;
     while sweeps < settings.max_sweeps {
         let start = point.terms.total;
-        match albedo_specular_step(problem, &point, weights, scales, settings) {
-            // The (a, k) point's objective is known exactly from its quadratic, so it is evaluated only if
-            // the chromaticity step from it does not go lower still.
-            Some((moved, objective)) => {
-                let mut kept = false;
-                if let Some(candidate) = chroma_step(problem, &point.summed, &moved, weights) {
-                    kept = point.try_replace_below(problem, candidate, weights, objective)?;
-                }
-                if !kept {
-                    point.try_replace(problem, moved, weights)?;
-                }
-            }
-            None => {
-                if let Some(candidate) = chroma_step(problem, &point.summed, &point.params, weights)
-                {
-                    point.try_replace(problem, candidate, weights)?;
-                }
-            }
+        // The (a, k) point's objective is known exactly from its quadratic, so it is evaluated only if the
+        // chromaticity step from it does not go lower still.
+        let moved = albedo_specular_step(problem, &point, weights, scales, settings);
+        let (base, bound) = match &moved {
+            Some((params, objective)) => (params, *objective),
+            None => (&point.params, point.terms.total),
+        };
+        let kept = match chroma_step(problem, &point.summed, base, weights) {
+            Some(candidate) => point.try_replace_below(problem, candidate, weights, bound)?,
+            None => false,
+        };
+        if let (false, Some((params, _))) = (kept, moved) {
+            point.try_replace(problem, params, weights)?;
         }
         if let Some(candidate) = light_step(problem, moments, &point.params, weights) {
             // A new lighting changes every ℓ: the views are summed again, at the candidate's.
