@@ -19,9 +19,7 @@ use std::path::Path;
 use image::{DynamicImage, ImageBuffer, ImageFormat, ImageReader, Limits};
 
 use crate::error::{Error, Result};
-use crate::srgb::{
-    linear_from_srgb16, linear_from_srgb8, srgb16_from_linear, srgb8_from_linear, unit_to_code,
-};
+use crate::srgb::{srgb16_from_linear, srgb8_from_linear, unit_to_code};
 
 /// The most pixels one image may have (2^28, about 268 megapixels: 3.2 GB as linear RGB `f32`).
 pub const MAX_PIXELS: u64 = 1 << 28;
@@ -92,6 +90,122 @@ impl RgbImage {
     /// The number of pixels, `width * height`.
     pub fn pixel_count(&self) -> usize {
         self.width as usize * self.height as usize
+    }
+}
+
+/// An image as its file stores it, kept compact: the integer code values (3 bytes per pixel for 8-bit files,
+/// 6 for 16-bit) with the table that turns a code into linear light, or linear floats for float files. What
+/// a caller that must hold many full-resolution images at once keeps instead of [`RgbImage`] (12 bytes per
+/// pixel): 12 views of 24 Mpixel are 0.9 GB as 8-bit codes and 3.5 GB as floats.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StoredImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    samples: StoredSamples,
+    /// Linear light per code value (empty for float samples).
+    table: &'static [f32],
+}
+
+/// The samples of a [`StoredImage`]: interleaved RGB, row-major, top row first.
+#[derive(Debug, Clone, PartialEq)]
+enum StoredSamples {
+    Codes8(Vec<u8>),
+    Codes16(Vec<u16>),
+    Linear(Vec<f32>),
+}
+
+impl StoredImage {
+    /// An image of 8-bit RGB code values (`3 × width × height`, interleaved) under `encoding`; `None` when
+    /// the buffer's length does not match the size.
+    pub fn from_codes8(
+        width: u32,
+        height: u32,
+        codes: Vec<u8>,
+        encoding: Encoding,
+    ) -> Option<StoredImage> {
+        (codes.len() == 3 * width as usize * height as usize).then(|| StoredImage {
+            width,
+            height,
+            samples: StoredSamples::Codes8(codes),
+            table: match encoding {
+                Encoding::Srgb => crate::srgb::srgb8_table(),
+                Encoding::Linear => crate::srgb::linear8_table(),
+            },
+        })
+    }
+
+    /// The linear RGB value of pixel `p` (`row * width + column`).
+    ///
+    /// # Panics
+    /// If `p` is outside the image: a caller's bug, never input data.
+    #[inline]
+    pub fn rgb(&self, p: usize) -> [f32; 3] {
+        let i = 3 * p;
+        match &self.samples {
+            StoredSamples::Codes8(c) => [0, 1, 2].map(|k| self.table[usize::from(c[i + k])]),
+            StoredSamples::Codes16(c) => [0, 1, 2].map(|k| self.table[usize::from(c[i + k])]),
+            StoredSamples::Linear(v) => [v[i], v[i + 1], v[i + 2]],
+        }
+    }
+
+    /// The number of pixels, `width * height`.
+    pub fn pixel_count(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// The whole image as linear RGB floats.
+    pub fn linear(&self) -> RgbImage {
+        let data = match &self.samples {
+            StoredSamples::Codes8(c) => c.iter().map(|&v| self.table[usize::from(v)]).collect(),
+            StoredSamples::Codes16(c) => c.iter().map(|&v| self.table[usize::from(v)]).collect(),
+            StoredSamples::Linear(v) => v.clone(),
+        };
+        RgbImage {
+            width: self.width,
+            height: self.height,
+            data,
+        }
+    }
+
+    /// The 8-bit codes (interleaved RGB) and the table from code to linear light, when the file held
+    /// 8-bit integers.
+    pub fn codes8(&self) -> Option<(&[u8], &'static [f32])> {
+        match &self.samples {
+            StoredSamples::Codes8(c) => Some((c, self.table)),
+            _ => None,
+        }
+    }
+
+    /// The 16-bit codes (interleaved RGB) and the table from code to linear light, when the file held
+    /// 16-bit integers.
+    pub fn codes16(&self) -> Option<(&[u16], &'static [f32])> {
+        match &self.samples {
+            StoredSamples::Codes16(c) => Some((c, self.table)),
+            _ => None,
+        }
+    }
+
+    /// Bytes the samples take.
+    pub fn sample_bytes(&self) -> usize {
+        match &self.samples {
+            StoredSamples::Codes8(c) => c.len(),
+            StoredSamples::Codes16(c) => 2 * c.len(),
+            StoredSamples::Linear(v) => 4 * v.len(),
+        }
+    }
+}
+
+impl From<RgbImage> for StoredImage {
+    /// Linear floats kept as they are.
+    fn from(image: RgbImage) -> Self {
+        StoredImage {
+            width: image.width,
+            height: image.height,
+            samples: StoredSamples::Linear(image.data),
+            table: &[],
+        }
     }
 }
 
@@ -217,32 +331,20 @@ fn image_error(path: &Path, e: image::ImageError) -> Error {
     }
 }
 
-/// Linear RGB from interleaved integer samples with `channels` per pixel (grey is spread to RGB, alpha dropped).
-fn rgb_from_samples<T: Copy>(
-    width: u32,
-    height: u32,
-    samples: &[T],
-    channels: usize,
-    to_linear: impl Fn(T) -> f32,
-) -> RgbImage {
-    let mut data = Vec::with_capacity(3 * width as usize * height as usize);
+/// Interleaved RGB from interleaved samples with `channels` per pixel (grey is spread to RGB, alpha dropped).
+fn rgb_samples<T: Copy>(samples: Vec<T>, channels: usize) -> Vec<T> {
+    if channels == 3 {
+        return samples;
+    }
+    let mut rgb = Vec::with_capacity(samples.len() / channels.max(1) * 3);
     for pixel in samples.chunks_exact(channels) {
         if channels >= 3 {
-            data.extend([
-                to_linear(pixel[0]),
-                to_linear(pixel[1]),
-                to_linear(pixel[2]),
-            ]);
+            rgb.extend_from_slice(&pixel[..3]);
         } else {
-            let grey = to_linear(pixel[0]);
-            data.extend([grey, grey, grey]);
+            rgb.extend([pixel[0]; 3]);
         }
     }
-    RgbImage {
-        width,
-        height,
-        data,
-    }
+    rgb
 }
 
 /// Reads an image file into linear RGB, with what is needed to write it back the same way.
@@ -251,11 +353,21 @@ fn rgb_from_samples<T: Copy>(
 /// [`Encoding::Linear`]. A missing or unreadable file is [`Error::Io`]; a corrupt, truncated or unsupported
 /// one is [`Error::Image`]; both name the file.
 pub fn read_image(path: impl AsRef<Path>, encoding: Encoding) -> Result<(RgbImage, ImageInfo)> {
+    let (stored, info) = read_image_stored(path, encoding)?;
+    Ok((stored.linear(), info))
+}
+
+/// Reads an image file as [`read_image`] does, keeping the code values as stored (see [`StoredImage`]).
+pub fn read_image_stored(
+    path: impl AsRef<Path>,
+    encoding: Encoding,
+) -> Result<(StoredImage, ImageInfo)> {
     let path = path.as_ref();
     let (file, is_exr) = open_and_sniff(path)?;
     if is_exr {
         drop(file);
-        return read_exr(path);
+        let (image, info) = read_exr(path)?;
+        return Ok((image.into(), info));
     }
     let reader = image_reader(path, file)?;
     let format = file_format(path, reader.format())?;
@@ -263,61 +375,41 @@ pub fn read_image(path: impl AsRef<Path>, encoding: Encoding) -> Result<(RgbImag
     let (width, height) = (decoded.width(), decoded.height());
     check_pixel_count(path, u64::from(width), u64::from(height))?;
 
-    let decode8 = |v: u8| match encoding {
-        Encoding::Srgb => linear_from_srgb8(v),
-        Encoding::Linear => f32::from(v) / 255.0,
+    let (table8, table16) = match encoding {
+        Encoding::Srgb => (crate::srgb::srgb8_table(), crate::srgb::srgb16_table()),
+        Encoding::Linear => (crate::srgb::linear8_table(), crate::srgb::linear16_table()),
     };
-    let decode16 = |v: u16| match encoding {
-        Encoding::Srgb => linear_from_srgb16(v),
-        Encoding::Linear => f32::from(v) / 65535.0,
+    let stored = |samples: StoredSamples, table: &'static [f32]| StoredImage {
+        width,
+        height,
+        samples,
+        table,
     };
+    let codes8 = |b: Vec<u8>, channels: usize| {
+        stored(StoredSamples::Codes8(rgb_samples(b, channels)), table8)
+    };
+    let codes16 = |b: Vec<u16>, channels: usize| {
+        stored(StoredSamples::Codes16(rgb_samples(b, channels)), table16)
+    };
+    let floats =
+        |b: Vec<f32>, channels: usize| stored(StoredSamples::Linear(rgb_samples(b, channels)), &[]);
     let info = |bit_depth: u8, channels: u8, encoding: Encoding| ImageInfo {
         format,
         bit_depth,
         channels,
         encoding,
     };
-    let (image, info) = match &decoded {
-        DynamicImage::ImageLuma8(b) => (
-            rgb_from_samples(width, height, b, 1, decode8),
-            info(8, 1, encoding),
-        ),
-        DynamicImage::ImageLumaA8(b) => (
-            rgb_from_samples(width, height, b, 2, decode8),
-            info(8, 2, encoding),
-        ),
-        DynamicImage::ImageRgb8(b) => (
-            rgb_from_samples(width, height, b, 3, decode8),
-            info(8, 3, encoding),
-        ),
-        DynamicImage::ImageRgba8(b) => (
-            rgb_from_samples(width, height, b, 4, decode8),
-            info(8, 4, encoding),
-        ),
-        DynamicImage::ImageLuma16(b) => (
-            rgb_from_samples(width, height, b, 1, decode16),
-            info(16, 1, encoding),
-        ),
-        DynamicImage::ImageLumaA16(b) => (
-            rgb_from_samples(width, height, b, 2, decode16),
-            info(16, 2, encoding),
-        ),
-        DynamicImage::ImageRgb16(b) => (
-            rgb_from_samples(width, height, b, 3, decode16),
-            info(16, 3, encoding),
-        ),
-        DynamicImage::ImageRgba16(b) => (
-            rgb_from_samples(width, height, b, 4, decode16),
-            info(16, 4, encoding),
-        ),
-        DynamicImage::ImageRgb32F(b) => (
-            rgb_from_samples(width, height, b, 3, |v| v),
-            info(32, 3, Encoding::Linear),
-        ),
-        DynamicImage::ImageRgba32F(b) => (
-            rgb_from_samples(width, height, b, 4, |v| v),
-            info(32, 4, Encoding::Linear),
-        ),
+    let (image, info) = match decoded {
+        DynamicImage::ImageLuma8(b) => (codes8(b.into_raw(), 1), info(8, 1, encoding)),
+        DynamicImage::ImageLumaA8(b) => (codes8(b.into_raw(), 2), info(8, 2, encoding)),
+        DynamicImage::ImageRgb8(b) => (codes8(b.into_raw(), 3), info(8, 3, encoding)),
+        DynamicImage::ImageRgba8(b) => (codes8(b.into_raw(), 4), info(8, 4, encoding)),
+        DynamicImage::ImageLuma16(b) => (codes16(b.into_raw(), 1), info(16, 1, encoding)),
+        DynamicImage::ImageLumaA16(b) => (codes16(b.into_raw(), 2), info(16, 2, encoding)),
+        DynamicImage::ImageRgb16(b) => (codes16(b.into_raw(), 3), info(16, 3, encoding)),
+        DynamicImage::ImageRgba16(b) => (codes16(b.into_raw(), 4), info(16, 4, encoding)),
+        DynamicImage::ImageRgb32F(b) => (floats(b.into_raw(), 3), info(32, 3, Encoding::Linear)),
+        DynamicImage::ImageRgba32F(b) => (floats(b.into_raw(), 4), info(32, 4, Encoding::Linear)),
         other => {
             return Err(Error::image(
                 path,
@@ -750,6 +842,7 @@ pub fn image_dimensions(path: impl AsRef<Path>) -> Result<(u32, u32)> {
 #[allow(clippy::unwrap_used)] // Tests may unwrap (project rule); library code never does.
 mod tests {
     use super::*;
+    use crate::srgb::linear_from_srgb8;
     use proptest::prelude::*;
 
     /// A test image whose values cover the range, with distinct channels.
@@ -816,6 +909,47 @@ mod tests {
         let back = image::open(&out).unwrap().into_rgb8().into_raw();
         assert_eq!(back, raw);
         assert_eq!(image_dimensions(&out).unwrap(), (16, 16));
+    }
+
+    #[test]
+    fn stored_images_keep_the_codes_and_decode_as_read_image_does() {
+        let dir = tempfile::tempdir().unwrap();
+        let img = gradient(23, 9);
+        let cases = [
+            (info(FileFormat::Png, 8, 3), 3),
+            (info(FileFormat::Png, 8, 1), 3),
+            (info(FileFormat::Png, 16, 4), 6),
+            (info(FileFormat::Tiff, 32, 3), 12),
+            (info(FileFormat::Exr, 16, 3), 12),
+        ];
+        for (i, (kind, bytes_per_pixel)) in cases.into_iter().enumerate() {
+            for encoding in [Encoding::Srgb, Encoding::Linear] {
+                let ext = match kind.format {
+                    FileFormat::Png => "png",
+                    FileFormat::Tiff => "tif",
+                    _ => "exr",
+                };
+                let path = dir.path().join(format!("s{i}.{ext}"));
+                write_image(&path, &img, &ImageInfo { encoding, ..kind }).unwrap();
+                let (linear, info_a) = read_image(&path, encoding).unwrap();
+                let (stored, info_b) = read_image_stored(&path, encoding).unwrap();
+                assert_eq!(info_a, info_b);
+                assert_eq!((stored.width, stored.height), (23, 9));
+                assert_eq!(
+                    stored.sample_bytes(),
+                    bytes_per_pixel * stored.pixel_count()
+                );
+                assert_eq!(stored.linear(), linear);
+                for p in [0, 5, 23 * 9 - 1] {
+                    let (x, y) = ((p % 23) as u32, (p / 23) as u32);
+                    assert_eq!(
+                        stored.rgb(p),
+                        linear.get(x, y),
+                        "{kind:?} {encoding:?} pixel {p}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

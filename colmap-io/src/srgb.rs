@@ -63,26 +63,46 @@ pub fn srgb_from_linear(linear: f32) -> f32 {
     }
 }
 
-/// Linear light of an 8-bit sRGB code value, from a 256-entry table built once.
-pub fn linear_from_srgb8(code: u8) -> f32 {
+/// Linear light of every 8-bit sRGB code value (256 entries, built once).
+pub fn srgb8_table() -> &'static [f32] {
     static TABLE: OnceLock<Vec<f32>> = OnceLock::new();
-    let table = TABLE.get_or_init(|| {
+    TABLE.get_or_init(|| {
         (0..=u8::MAX)
             .map(|c| linear_from_srgb(f32::from(c) / 255.0))
             .collect()
-    });
-    table[usize::from(code)]
+    })
+}
+
+/// Linear light of every 16-bit sRGB code value (65 536 entries, built once).
+pub fn srgb16_table() -> &'static [f32] {
+    static TABLE: OnceLock<Vec<f32>> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..=u16::MAX)
+            .map(|c| linear_from_srgb(f32::from(c) / 65535.0))
+            .collect()
+    })
+}
+
+/// Every 8-bit code value of a linear encoding over full scale (`c / 255`, 256 entries, built once).
+pub fn linear8_table() -> &'static [f32] {
+    static TABLE: OnceLock<Vec<f32>> = OnceLock::new();
+    TABLE.get_or_init(|| (0..=u8::MAX).map(|c| f32::from(c) / 255.0).collect())
+}
+
+/// Every 16-bit code value of a linear encoding over full scale (`c / 65535`, 65 536 entries, built once).
+pub fn linear16_table() -> &'static [f32] {
+    static TABLE: OnceLock<Vec<f32>> = OnceLock::new();
+    TABLE.get_or_init(|| (0..=u16::MAX).map(|c| f32::from(c) / 65535.0).collect())
+}
+
+/// Linear light of an 8-bit sRGB code value, from a 256-entry table built once.
+pub fn linear_from_srgb8(code: u8) -> f32 {
+    srgb8_table()[usize::from(code)]
 }
 
 /// Linear light of a 16-bit sRGB code value, from a 65 536-entry table built once.
 pub fn linear_from_srgb16(code: u16) -> f32 {
-    static TABLE: OnceLock<Vec<f32>> = OnceLock::new();
-    let table = TABLE.get_or_init(|| {
-        (0..=u16::MAX)
-            .map(|c| linear_from_srgb(f32::from(c) / 65535.0))
-            .collect()
-    });
-    table[usize::from(code)]
+    srgb16_table()[usize::from(code)]
 }
 
 /// The 8-bit sRGB code value of a linear value: encoded, clamped to 0..=1, rounded to nearest; NaN gives 0.
