@@ -111,6 +111,27 @@ def test_hlr_report_rebuilds_the_page_whole(hlr, finished_run, tmp_path):
     check_page(out / "hlr" / "report.html", tmp_path)
 
 
+def test_thumbnails_made_in_memory_match_those_made_from_the_files(hlr, finished_run, tmp_path):
+    """`hlr run` makes the input, highlight-free and specular thumbnails from the images it holds; `hlr report`
+    makes them from the files. Both average linear light, so they may differ only by the files' 8-bit rounding."""
+    from skimage.io import imread
+
+    out = tmp_path / "o"
+    shutil.copytree(finished_run, out)
+    run_hlr(hlr, "report", out)
+    for view in range(VIEWS):
+        for slot in ("input", "highlight-free", "specular"):
+            name = f"view{view:03d}-{slot}.png"
+            made_in_run = imread(finished_run / "hlr" / "report" / name).astype(int)
+            rebuilt = imread(out / "hlr" / "report" / name).astype(int)
+            assert made_in_run.shape == rebuilt.shape, name
+            diff = abs(made_in_run - rebuilt)
+            # One code of the stored file's rounding, doubled on the specular's display gain of 2.
+            assert diff.max() <= 3, f"{name}: thumbnails differ by up to {diff.max()} codes"
+            assert diff.mean() < 0.5, f"{name}: mean difference {diff.mean():.2f} codes"
+            assert made_in_run.max() > 0, f"{name} is black"
+
+
 def test_hlr_report_refuses_a_folder_that_is_not_a_run(hlr, tmp_path):
     p = run_hlr(hlr, "report", tmp_path, check=False)
     assert p.returncode != 0 and "report.json" in p.stderr

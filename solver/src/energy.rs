@@ -319,7 +319,7 @@ pub fn energy_and_gradient(
                     } else {
                         f64::from(g_in[s])
                     };
-                    let obs = widen(view.rgb[s]);
+                    let obs = widen(view.rgb(s));
                     let r = [0, 1, 2].map(|ch| d[ch] + g * chroma[ch] - obs[ch]);
                     let u = [0, 1, 2].map(|ch| obs[ch] - d[ch]);
                     let cu = dot3(chroma, u);
@@ -774,7 +774,7 @@ mod tests {
                         d[ch] += wts[t] * params.albedo[v][ch] * c[ch] * sv;
                     }
                 }
-                let obs = widen(view.rgb[s]);
+                let obs = widen(view.rgb(s));
                 for ch in 0..3 {
                     e0 += (d[ch] + g * c[ch] - obs[ch]).powi(2);
                 }

@@ -178,7 +178,7 @@ mod tests {
             pixel: vec![0],
             corner: vec![[0, 0, 0]],
             bary: vec![[0.0, 0.0]],
-            rgb: vec![[0.0; 3]],
+            colours: crate::samples::SampleColours::Linear(vec![[0.0; 3]]),
             chunk_vertices: vec![0],
             chunk_start: vec![0, 1],
             seen: vec![1],

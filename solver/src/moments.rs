@@ -159,7 +159,7 @@ impl Moments {
                         }
                     };
                     let w = view.weights(s);
-                    let i = widen(view.rgb[s]);
+                    let i = widen(view.rgb(s));
                     for t in 0..3 {
                         for c in 0..3 {
                             b[ids[t] as usize][c] += w[t] * i[c];

@@ -34,7 +34,7 @@ use crate::reduce::scatter_to_vertices;
 use crate::robust::{
     chroma_from_cross_view, chroma_from_residuals, robust_separation, RobustResult, RobustSettings,
 };
-use crate::samples::{subsampled, view_samples_from_raster, ImageRef, ViewSamples};
+use crate::samples::{subsampled, view_samples_from_raster, ViewImage, ViewSamples};
 use crate::sh::{sh_basis, SH_COUNT};
 use crate::subdivide::{levels_for_pixels_per_vertex, raster_of_subdivided, subdivided};
 
@@ -62,8 +62,8 @@ pub struct ViewInput<'a> {
     pub camera: &'a Camera,
     /// COLMAP's `cam_from_world` (world-to-camera) pose.
     pub cam_from_world: Rigid3,
-    /// The image as linear RGB.
-    pub image: ImageRef<'a>,
+    /// The image (linear floats, or the file's codes as stored).
+    pub image: ViewImage<'a>,
     /// Optional per-pixel flags of pixels known to be saturated (e.g. from the integer code values), in
     /// addition to the linear threshold of [`Settings::saturation`].
     pub saturated: Option<&'a [bool]>,
@@ -1054,7 +1054,7 @@ fn initial_albedo(
                 let mut sum = [0.0f64; 4];
                 for s in view.chunk_range(c) {
                     let w = view.weights(s);
-                    let rgb = view.rgb[s].map(f64::from);
+                    let rgb = view.rgb(s).map(f64::from);
                     for t in 0..3 {
                         let slot = &mut local[view.corner[s][t] as usize];
                         for k in 0..3 {
@@ -1116,7 +1116,7 @@ fn outputs(
 /// are a contiguous range found by bisection).
 fn view_output(
     view: &ViewSamples,
-    image: ImageRef<'_>,
+    image: ViewImage<'_>,
     diffuse: &[[f64; 3]],
     chroma: [f64; 3],
     g: &[f32],
@@ -1124,7 +1124,7 @@ fn view_output(
     let width = view.width as usize;
     let pixels = width * view.height as usize;
     let mut specular = vec![0.0f32; pixels];
-    let mut highlight_free = image.data.to_vec();
+    let mut highlight_free = image.linear().into_owned();
     let mut diffuse_image = vec![0.0f32; 3 * pixels];
     let mut on_mesh = vec![false; pixels];
     if width > 0 {
@@ -1147,8 +1147,9 @@ fn view_output(
                     let gs = g[s];
                     spec[x] = gs;
                     seen[x] = true;
+                    let obs = view.rgb(s);
                     for c in 0..3 {
-                        let i = f64::from(view.rgb[s][c]);
+                        let i = f64::from(obs[c]);
                         free[3 * x + c] = (i - f64::from(gs) * chroma[c]).max(0.0) as f32;
                         diff[3 * x + c] = d[c] as f32;
                     }
@@ -1310,6 +1311,44 @@ mod tests {
             assert_eq!(a.specular, b.specular);
         }
         assert_eq!(fast.chroma, adam.chroma);
+    }
+
+    #[test]
+    fn images_held_as_stored_codes_separate_as_their_decoded_floats() {
+        // The stage keeps each view as the file's 8-bit codes; the separation must be the one of the same
+        // codes decoded to floats up front.
+        let mut scene = textured_scene();
+        let size = scene.size;
+        let stored: Vec<colmap_io::StoredImage> = scene
+            .images
+            .iter()
+            .map(|img| {
+                let codes = img
+                    .iter()
+                    .map(|&v| colmap_io::srgb::srgb8_from_linear(v))
+                    .collect();
+                colmap_io::StoredImage::from_codes8(size, size, codes, colmap_io::Encoding::Srgb)
+                    .unwrap()
+            })
+            .collect();
+        scene.images = stored.iter().map(|s| s.linear().data).collect();
+        let settings = Settings {
+            sphere_directions: 512,
+            ..Settings::default()
+        };
+        let floats = separate(&scene.input(), &settings).unwrap();
+        let mut input = scene.input();
+        for (view, s) in input.views.iter_mut().zip(&stored) {
+            view.image = s.into();
+        }
+        let codes = separate(&input, &settings).unwrap();
+        assert_eq!(floats.chroma, codes.chroma);
+        assert_eq!(floats.albedo, codes.albedo);
+        for (a, b) in floats.views.iter().zip(&codes.views) {
+            assert_eq!(a.highlight_free, b.highlight_free);
+            assert_eq!(a.specular, b.specular);
+            assert!(a.usable > 0);
+        }
     }
 
     #[test]
@@ -1682,7 +1721,7 @@ mod tests {
             for s in 0..view.len() {
                 let (ids, w) = (view.vertex_ids(s), view.weights(s));
                 for t in 0..3 {
-                    for (n, &o) in num[ids[t] as usize].iter_mut().zip(&view.rgb[s]) {
+                    for (n, &o) in num[ids[t] as usize].iter_mut().zip(&view.rgb(s)) {
                         *n += w[t] * f64::from(o);
                     }
                     den[ids[t] as usize] += w[t];
@@ -1733,13 +1772,21 @@ mod tests {
             width: 15,
             height: 16,
             data: &scene.images[1][..3 * 15 * 16],
-        };
+        }
+        .into();
         let err = separate(&input, &settings).unwrap_err();
         assert!(matches!(err, SolverError::View { view: 1, .. }), "{err}");
         assert!(err.to_string().contains("view1.png"));
 
         let mut input = scene.input();
-        input.views[0].image.data = &scene.images[0][..10];
+        let ViewImage::Linear(whole) = input.views[0].image else {
+            unreachable!("the test scene's images are linear floats")
+        };
+        input.views[0].image = ImageRef {
+            data: &scene.images[0][..10],
+            ..whole
+        }
+        .into();
         assert!(matches!(
             separate(&input, &settings).unwrap_err(),
             SolverError::View { view: 0, .. }

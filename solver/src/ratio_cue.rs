@@ -20,7 +20,7 @@ use rayon::prelude::*;
 
 use crate::baseline::{Baseline, BaselineError};
 use crate::robust::blurred_over_samples;
-use crate::samples::{ImageRef, ViewSamples};
+use crate::samples::{ViewImage, ViewSamples};
 
 /// The default weight of the ratio cue in the fused specular.
 pub const DEFAULT_RATIO_WEIGHT: f64 = 0.5;
@@ -29,11 +29,13 @@ pub const DEFAULT_RATIO_WEIGHT: f64 = 0.5;
 /// linear image balanced by `chroma`, its (light-coloured) specular projected on `chroma`.
 pub fn ratio_specular_from_image(
     view: &ViewSamples,
-    image: ImageRef<'_>,
+    image: ViewImage<'_>,
     chroma: [f64; 3],
 ) -> Result<Vec<f32>, BaselineError> {
+    let linear = image.linear();
     let (_, specular, _) =
-        Baseline::Shen2013.separate(image.data, image.width, image.height, Some(chroma))?;
+        Baseline::Shen2013.separate(&linear, image.width(), image.height(), Some(chroma))?;
+    drop(linear);
     Ok(view
         .pixel
         .par_iter()

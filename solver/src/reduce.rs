@@ -184,7 +184,7 @@ mod tests {
             let ids = view.vertex_ids(s);
             let w = view.weights(s);
             for t in 0..3 {
-                expect[ids[t] as usize][0] += w[t] * view.rgb[s][0] as f64;
+                expect[ids[t] as usize][0] += w[t] * view.rgb(s)[0] as f64;
                 expect[ids[t] as usize][3] += w[t];
             }
         }
@@ -205,7 +205,7 @@ mod tests {
                 for (k, s) in range.clone().enumerate() {
                     let w = view.weights(s);
                     for (&l, wt) in view.corner[s].iter().zip(w) {
-                        local[l as usize][0] += wt * view.rgb[s][0] as f64;
+                        local[l as usize][0] += wt * view.rgb(s)[0] as f64;
                         local[l as usize][3] += wt;
                     }
                     out[k] = s as f32;

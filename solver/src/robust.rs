@@ -180,7 +180,7 @@ pub fn chroma_from_cross_view(problem: &Problem, fraction: f64) -> Option<[f64; 
             |c, local, _| {
                 for s in view.chunk_range(c) {
                     let w = view.weights(s);
-                    let rgb = view.rgb[s].map(f64::from);
+                    let rgb = view.rgb(s).map(f64::from);
                     for t in 0..3 {
                         let slot = &mut local[view.corner[s][t] as usize];
                         for k in 0..3 {
@@ -372,7 +372,7 @@ fn view_round(
         .into_par_iter()
         .with_min_len(4096)
         .map(|s| {
-            let i = view.rgb[s].map(f64::from);
+            let i = view.rgb(s).map(f64::from);
             let dd = render3(view, s, diffuse);
             [0, 1, 2].map(|k| i[k] - dd[k])
         })
@@ -431,7 +431,7 @@ pub fn chroma_from_residuals(
             if gs >= threshold {
                 let dd = render3(view, s, diffuse);
                 for k in 0..3 {
-                    sum[k] += f64::from(view.rgb[s][k]) - dd[k];
+                    sum[k] += f64::from(view.rgb(s)[k]) - dd[k];
                 }
             }
         }
@@ -455,7 +455,7 @@ pub fn robust_separation(
     // The mean of all observations gives the fallback of unseen vertices and, without `start`, the first
     // diffuse; its sums (four f64 per fine vertex) go before the rounds.
     let (global, mut diffuse) = {
-        let all = vertex_means(problem, |_, v, s| (v.rgb[s].map(f64::from), 1.0));
+        let all = vertex_means(problem, |_, v, s| (v.rgb(s).map(f64::from), 1.0));
         let s = all.iter().fold([0.0f64; 4], |mut a, b| {
             for k in 0..4 {
                 a[k] += b[k];
@@ -501,7 +501,7 @@ pub fn robust_separation(
                 pass.g_sum += r.g_sum;
                 if next {
                     add_view_to_vertices(view, &mut scratch, &mut pass.sums, |s| {
-                        let i = view.rgb[s].map(f64::from);
+                        let i = view.rgb(s).map(f64::from);
                         ([0, 1, 2].map(|k| i[k] - r.g[s] * chroma[k]), r.weight[s])
                     });
                 }

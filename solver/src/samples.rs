@@ -51,6 +51,71 @@ impl<'a> From<&'a colmap_io::RgbImage> for ImageRef<'a> {
     }
 }
 
+/// A view's image as the pipeline reads it: linear floats, or the file's code values as stored (a quarter
+/// of the memory for 8-bit files; the pipeline holds every view's image through the run).
+#[derive(Debug, Clone, Copy)]
+pub enum ViewImage<'a> {
+    /// Linear RGB floats.
+    Linear(ImageRef<'a>),
+    /// Code values with their table to linear light.
+    Stored(&'a colmap_io::StoredImage),
+}
+
+impl<'a> From<ImageRef<'a>> for ViewImage<'a> {
+    fn from(image: ImageRef<'a>) -> Self {
+        ViewImage::Linear(image)
+    }
+}
+
+impl<'a> From<&'a colmap_io::StoredImage> for ViewImage<'a> {
+    fn from(image: &'a colmap_io::StoredImage) -> Self {
+        ViewImage::Stored(image)
+    }
+}
+
+impl<'a> ViewImage<'a> {
+    /// Width in pixels.
+    pub fn width(&self) -> u32 {
+        match self {
+            ViewImage::Linear(i) => i.width,
+            ViewImage::Stored(i) => i.width,
+        }
+    }
+
+    /// Height in pixels.
+    pub fn height(&self) -> u32 {
+        match self {
+            ViewImage::Linear(i) => i.height,
+            ViewImage::Stored(i) => i.height,
+        }
+    }
+
+    /// Whether the buffer holds exactly `width × height` RGB pixels (a stored image always does).
+    pub fn is_whole(&self) -> bool {
+        match self {
+            ViewImage::Linear(i) => i.data.len() == 3 * i.width as usize * i.height as usize,
+            ViewImage::Stored(_) => true,
+        }
+    }
+
+    /// The linear RGB of pixel `p` (`row * width + column`).
+    #[inline]
+    pub fn rgb(&self, p: usize) -> [f32; 3] {
+        match self {
+            ViewImage::Linear(i) => [i.data[3 * p], i.data[3 * p + 1], i.data[3 * p + 2]],
+            ViewImage::Stored(i) => i.rgb(p),
+        }
+    }
+
+    /// The image as linear floats: borrowed when it is, decoded (one view's worth) when stored.
+    pub fn linear(&self) -> std::borrow::Cow<'a, [f32]> {
+        match *self {
+            ViewImage::Linear(i) => std::borrow::Cow::Borrowed(i.data),
+            ViewImage::Stored(i) => std::borrow::Cow::Owned(i.linear().data),
+        }
+    }
+}
+
 /// Covered pixels left out of the data terms: saturated (a channel at or above the threshold, or marked by
 /// the caller's mask) or not finite. Kept so the output can show the rendered diffuse there.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -80,8 +145,8 @@ pub struct ViewSamples {
     pub corner: Vec<[u16; 3]>,
     /// Weights of the triangle's vertices 1 and 2 (`w0 = 1 − w1 − w2`).
     pub bary: Vec<[f32; 2]>,
-    /// Observed linear RGB.
-    pub rgb: Vec<[f32; 3]>,
+    /// Observed colour of each sample (see [`ViewSamples::rgb`]).
+    pub colours: SampleColours,
     /// Sorted distinct global vertex ids of each chunk, concatenated.
     pub chunk_vertices: Vec<u32>,
     /// Start of each chunk's table in `chunk_vertices`; one entry more than there are chunks.
@@ -96,6 +161,12 @@ impl ViewSamples {
     /// Number of usable samples (|Ω_j|).
     pub fn len(&self) -> usize {
         self.pixel.len()
+    }
+
+    /// The observed linear RGB of sample `s`.
+    #[inline]
+    pub fn rgb(&self, s: usize) -> [f32; 3] {
+        self.colours.get(s)
     }
 
     /// Whether Ω_j is empty.
@@ -137,6 +208,86 @@ impl ViewSamples {
     }
 }
 
+/// The observed colour of each sample: linear floats, or the image's code values with their table to linear
+/// light (3 bytes a sample instead of 12 for 8-bit files: at full resolution the samples of every view are
+/// the run's largest buffer).
+#[derive(Debug, Clone, PartialEq)]
+pub enum SampleColours {
+    /// Linear RGB.
+    Linear(Vec<[f32; 3]>),
+    /// 8-bit codes and the linear light of each code.
+    Codes8(Vec<[u8; 3]>, &'static [f32]),
+    /// 16-bit codes and the linear light of each code.
+    Codes16(Vec<[u16; 3]>, &'static [f32]),
+}
+
+impl Default for SampleColours {
+    fn default() -> Self {
+        SampleColours::Linear(Vec::new())
+    }
+}
+
+impl SampleColours {
+    /// The linear RGB of sample `s`.
+    #[inline]
+    pub fn get(&self, s: usize) -> [f32; 3] {
+        match self {
+            SampleColours::Linear(v) => v[s],
+            SampleColours::Codes8(c, t) => c[s].map(|k| t[usize::from(k)]),
+            SampleColours::Codes16(c, t) => c[s].map(|k| t[usize::from(k)]),
+        }
+    }
+
+    /// The number of samples.
+    pub fn len(&self) -> usize {
+        match self {
+            SampleColours::Linear(v) => v.len(),
+            SampleColours::Codes8(c, _) => c.len(),
+            SampleColours::Codes16(c, _) => c.len(),
+        }
+    }
+
+    /// Whether there are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The colours of the samples `keep`, in that order, kept in the same form.
+    pub fn subset(&self, keep: &[usize]) -> SampleColours {
+        match self {
+            SampleColours::Linear(v) => SampleColours::Linear(keep.iter().map(|&s| v[s]).collect()),
+            SampleColours::Codes8(c, t) => {
+                SampleColours::Codes8(keep.iter().map(|&s| c[s]).collect(), t)
+            }
+            SampleColours::Codes16(c, t) => {
+                SampleColours::Codes16(keep.iter().map(|&s| c[s]).collect(), t)
+            }
+        }
+    }
+
+    /// The colours of pixels `pixels` of `image`, as codes where the image holds integer codes.
+    pub fn from_pixels(image: &ViewImage<'_>, pixels: &[u32]) -> SampleColours {
+        let gather = |p: &u32| 3 * *p as usize;
+        if let ViewImage::Stored(i) = image {
+            if let Some((codes, table)) = i.codes8() {
+                let c = pixels
+                    .iter()
+                    .map(gather)
+                    .map(|o| [codes[o], codes[o + 1], codes[o + 2]]);
+                return SampleColours::Codes8(c.collect(), table);
+            }
+            if let Some((codes, table)) = i.codes16() {
+                let c = pixels
+                    .iter()
+                    .map(gather)
+                    .map(|o| [codes[o], codes[o + 1], codes[o + 2]]);
+                return SampleColours::Codes16(c.collect(), table);
+            }
+        }
+        SampleColours::Linear(pixels.iter().map(|&p| image.rgb(p as usize)).collect())
+    }
+}
+
 /// The three barycentric weights from the stored two (`w0 = 1 − w1 − w2`, in f64).
 pub fn weights_from_bary(bary: [f32; 2]) -> [f64; 3] {
     let (w1, w2) = (f64::from(bary[0]), f64::from(bary[1]));
@@ -155,30 +306,36 @@ pub fn is_usable(rgb: [f32; 3], saturation: f32, masked: bool) -> bool {
 /// view's linear RGB (same size as the raster); `saturated_mask`, when given, one flag per pixel marking
 /// pixels the caller knows to be saturated (e.g. from the integer code values before decoding), in addition
 /// to the linear threshold `saturation`; `centre` the camera centre in world coordinates.
-pub fn view_samples_from_raster(
+pub fn view_samples_from_raster<'a>(
     raster: &Raster,
     faces: &[[u32; 3]],
     vertex_count: usize,
-    image: ImageRef<'_>,
+    image: impl Into<ViewImage<'a>>,
     saturated_mask: Option<&[bool]>,
     saturation: f32,
     centre: [f64; 3],
 ) -> Result<ViewSamples, String> {
+    let image = image.into();
     let pixels = raster.width as usize * raster.height as usize;
-    if image.width != raster.width || image.height != raster.height {
+    if image.width() != raster.width || image.height() != raster.height {
         return Err(format!(
             "the image is {}x{} but the camera is {}x{}",
-            image.width, image.height, raster.width, raster.height
+            image.width(),
+            image.height(),
+            raster.width,
+            raster.height
         ));
     }
-    if image.data.len() != 3 * pixels {
-        return Err(format!(
-            "the image buffer holds {} values, {} expected for {}x{} RGB",
-            image.data.len(),
-            3 * pixels,
-            image.width,
-            image.height
-        ));
+    if let ViewImage::Linear(i) = image {
+        if i.data.len() != 3 * pixels {
+            return Err(format!(
+                "the image buffer holds {} values, {} expected for {}x{} RGB",
+                i.data.len(),
+                3 * pixels,
+                i.width,
+                i.height
+            ));
+        }
     }
     if raster.tri.len() != pixels || raster.bary.len() != pixels {
         return Err("the raster's buffers do not match its size".to_string());
@@ -197,7 +354,6 @@ pub fn view_samples_from_raster(
 
     let mut pixel = Vec::new();
     let mut bary = Vec::new();
-    let mut rgb = Vec::new();
     let mut ids: Vec<[u32; 3]> = Vec::new();
     let mut saturated = SaturatedSamples::default();
     let mut covered = 0usize;
@@ -217,16 +373,11 @@ pub fn view_samples_from_raster(
                 "face {tri} names a vertex beyond the {vertex_count} vertices"
             ));
         }
-        let colour = [
-            image.data[3 * p],
-            image.data[3 * p + 1],
-            image.data[3 * p + 2],
-        ];
+        let colour = image.rgb(p);
         let masked = saturated_mask.is_some_and(|m| m[p]);
         if is_usable(colour, saturation, masked) {
             pixel.push(p as u32);
             bary.push(raster.bary[p]);
-            rgb.push(colour);
             ids.push(face);
         } else {
             saturated.pixel.push(p as u32);
@@ -235,6 +386,7 @@ pub fn view_samples_from_raster(
         }
     }
 
+    let colours = SampleColours::from_pixels(&image, &pixel);
     Ok(assemble(
         raster.width,
         raster.height,
@@ -242,7 +394,7 @@ pub fn view_samples_from_raster(
         covered,
         pixel,
         bary,
-        rgb,
+        colours,
         &ids,
         saturated,
         vertex_count,
@@ -268,7 +420,7 @@ pub fn subsampled(view: &ViewSamples, vertex_count: usize, cell: u32) -> ViewSam
         view.covered,
         keep.iter().map(|&s| view.pixel[s]).collect(),
         keep.iter().map(|&s| view.bary[s]).collect(),
-        keep.iter().map(|&s| view.rgb[s]).collect(),
+        view.colours.subset(&keep),
         &keep.iter().map(|&s| view.vertex_ids(s)).collect::<Vec<_>>(),
         SaturatedSamples::default(),
         vertex_count,
@@ -284,7 +436,7 @@ fn assemble(
     covered: usize,
     pixel: Vec<u32>,
     bary: Vec<[f32; 2]>,
-    rgb: Vec<[f32; 3]>,
+    colours: SampleColours,
     ids: &[[u32; 3]],
     saturated: SaturatedSamples,
     vertex_count: usize,
@@ -330,7 +482,7 @@ fn assemble(
         pixel,
         corner,
         bary,
-        rgb,
+        colours,
         chunk_vertices,
         chunk_start,
         seen,
@@ -430,6 +582,41 @@ mod tests {
     }
 
     #[test]
+    fn samples_of_a_stored_image_keep_its_codes() {
+        let (raster, faces, image) = tiny();
+        let codes: Vec<u8> = image
+            .iter()
+            .map(|&v| colmap_io::srgb::srgb8_from_linear(v))
+            .collect();
+        let stored =
+            colmap_io::StoredImage::from_codes8(4, 2, codes, colmap_io::Encoding::Srgb).unwrap();
+        let decoded = stored.linear();
+        let from_codes =
+            view_samples_from_raster(&raster, &faces, 4, &stored, None, 0.98, [0.0; 3]).unwrap();
+        let from_floats = view_samples_from_raster(
+            &raster,
+            &faces,
+            4,
+            ImageRef::from(&decoded),
+            None,
+            0.98,
+            [0.0; 3],
+        )
+        .unwrap();
+        assert!(matches!(from_codes.colours, SampleColours::Codes8(..)));
+        assert!(matches!(from_floats.colours, SampleColours::Linear(..)));
+        assert_eq!(from_codes.pixel, from_floats.pixel);
+        assert!(!from_codes.is_empty());
+        for s in 0..from_codes.len() {
+            assert_eq!(from_codes.rgb(s), from_floats.rgb(s));
+        }
+        // The subset keeps the form.
+        let sub = from_codes.colours.subset(&[0]);
+        assert!(matches!(sub, SampleColours::Codes8(ref c, _) if c.len() == 1));
+        assert_eq!(sub.get(0), from_floats.rgb(0));
+    }
+
+    #[test]
     fn subsampling_keeps_the_grid_pixels_with_their_triangles() {
         let (raster, faces, image) = tiny();
         let img = ImageRef {
@@ -442,7 +629,7 @@ mod tests {
         // and 2 of row 0), neither usable, so nothing; a 1-pixel grid keeps everything.
         let all = subsampled(&s, 4, 1);
         assert_eq!(all.pixel, s.pixel);
-        assert_eq!(all.rgb, s.rgb);
+        assert_eq!(all.colours, s.colours);
         assert_eq!(
             (0..4).map(|i| all.vertex_ids(i)).collect::<Vec<_>>(),
             (0..4).map(|i| s.vertex_ids(i)).collect::<Vec<_>>()

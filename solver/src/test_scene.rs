@@ -322,7 +322,8 @@ impl ModelScene {
                         width: self.size,
                         height: self.size,
                         data: &self.images[j],
-                    },
+                    }
+                    .into(),
                     saturated: None,
                 })
                 .collect(),

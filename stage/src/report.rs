@@ -55,7 +55,7 @@ pub fn run(args: &ReportArgs, quiet: bool) -> Result<()> {
                 .with_context(|| format!("removing the stale {}", stale.display()))?;
         }
     }
-    let built = build_report(root, args.gt.as_deref(), &html_tmp, &assets_tmp);
+    let built = build_report(root, args.gt.as_deref(), &html_tmp, &assets_tmp, false);
     if let Err(e) = built {
         let _ = std::fs::remove_file(&html_tmp);
         let _ = std::fs::remove_dir_all(&assets_tmp);
@@ -80,10 +80,12 @@ pub fn run(args: &ReportArgs, quiet: bool) -> Result<()> {
 }
 
 /// Writes `root/hlr/report.html` and its pictures in `root/hlr/report/` for the run whose files are in `root`
-/// (the output folder, or `hlr run`'s `O.partial` before it is renamed). Returns the page's path.
+/// (the output folder, or `hlr run`'s `O.partial` before it is renamed). Returns the page's path. Thumbnails
+/// already in `root/hlr/report/` under the page's names (`hlr run` writes them as it writes each view, see
+/// [`write_view_thumbnails`]) are used as they are.
 pub fn write_report(root: &Path, gt: Option<&Path>) -> Result<PathBuf> {
     let html = root.join(REPORT_HTML);
-    build_report(root, gt, &html, &root.join(REPORT_ASSETS))?;
+    build_report(root, gt, &html, &root.join(REPORT_ASSETS), true)?;
     Ok(html)
 }
 
@@ -237,13 +239,8 @@ fn thumb_from(
     linear_integer: bool,
     gain: f32,
 ) -> colmap_io::RgbImage {
-    let disp = pictures::display_from_stored(img, &info, linear_integer);
-    let t = pictures::thumbnail_from_image(&disp, pictures::THUMB_WIDTH);
-    if gain == 1.0 {
-        t
-    } else {
-        pictures::scaled(t, gain)
-    }
+    let light = pictures::linear_from_stored(img, &info, linear_integer);
+    pictures::display_thumbnail_from_linear(&light, gain)
 }
 
 /// Reads an image as stored and makes its display thumbnail.
@@ -251,7 +248,49 @@ fn thumb_of(path: &Path, linear_integer: bool, gain: f32) -> Result<colmap_io::R
     Ok(thumb_from(stored(path)?, linear_integer, gain))
 }
 
-/// Writes view `index`'s thumbnails into `assets`.
+/// The file name of view `index`'s thumbnail `slot` in the assets folder.
+fn thumbnail_file(index: usize, slot: &str) -> String {
+    format!("view{index:03}-{slot}.png")
+}
+
+/// The thumbnails of one view that `hlr run` makes from the images it holds (linear light), so the page it
+/// writes at the end need not decode them again from the files (at 24 Mpixel, seconds per image).
+pub struct ViewThumbnails<'a> {
+    /// The input image, as its file stores it.
+    pub input: &'a colmap_io::StoredImage,
+    /// The highlight-free image.
+    pub clean: &'a colmap_io::RgbImage,
+    /// The specular part.
+    pub specular: &'a colmap_io::RgbImage,
+}
+
+/// Writes view `index`'s thumbnails of the input, the highlight-free image and the specular part into
+/// `assets`, under the names the page links.
+pub fn write_view_thumbnails(assets: &Path, index: usize, view: &ViewThumbnails<'_>) -> Result<()> {
+    let input = pictures::display_thumbnail_from_stored(view.input, 1.0);
+    pictures::write_png(&assets.join(thumbnail_file(index, SLOT_INPUT)), &input)?;
+    let made = [
+        (SLOT_CLEAN, view.clean, 1.0),
+        (
+            SLOT_SPECULAR,
+            view.specular,
+            pictures::SPECULAR_DISPLAY_GAIN,
+        ),
+    ];
+    for (slot, img, gain) in made {
+        let thumb = pictures::display_thumbnail_from_linear(img, gain);
+        pictures::write_png(&assets.join(thumbnail_file(index, slot)), &thumb)?;
+    }
+    Ok(())
+}
+
+const SLOT_INPUT: &str = "input";
+const SLOT_CLEAN: &str = "highlight-free";
+const SLOT_SPECULAR: &str = "specular";
+
+/// Writes view `index`'s thumbnails into `assets`. With `premade`, thumbnails already in `assets` (written
+/// by `hlr run` from the images in memory) are linked as they are instead of being made from the files.
+#[allow(clippy::too_many_arguments)]
 fn view_pictures(
     index: usize,
     view: &ViewRecord,
@@ -260,10 +299,13 @@ fn view_pictures(
     root: &Path,
     gt_diffuse: Option<&Path>,
     assets: &Path,
+    premade: bool,
 ) -> ViewPictures {
     let mut pics = ViewPictures::default();
+    let ready = |slot: &str| premade && assets.join(thumbnail_file(index, slot)).is_file();
+    let link = |slot: &str| Some(format!("{ASSETS_LINK}/{}", thumbnail_file(index, slot)));
     let put = |slot: &str, made: Result<colmap_io::RgbImage>, problems: &mut Vec<String>| {
-        let file = format!("view{index:03}-{slot}.png");
+        let file = thumbnail_file(index, slot);
         match made.and_then(|img| pictures::write_png(&assets.join(&file), &img)) {
             Ok(()) => Some(format!("{ASSETS_LINK}/{file}")),
             Err(e) => {
@@ -274,46 +316,54 @@ fn view_pictures(
     };
     let mut problems = Vec::new();
     let name = &view.name;
-    if let Some(dir) = &rec.images_path {
+    if ready(SLOT_INPUT) {
+        pics.input = link(SLOT_INPUT);
+    } else if let Some(dir) = &rec.images_path {
         pics.input = put(
-            "input",
+            SLOT_INPUT,
             thumb_of(&dir.join(name), rec.input_is_linear, 1.0),
             &mut problems,
         );
     } else {
         problems.push("input: report.json records no images_path".into());
     }
-    // The prediction and the truth are decoded once, for their thumbnails and the error map.
-    let pred = stored(&pred_dir.join(name));
-    pics.specular = put(
-        "specular",
-        thumb_of(
-            &root.join("hlr/specular").join(name),
-            rec.input_is_linear,
-            pictures::SPECULAR_DISPLAY_GAIN,
-        ),
-        &mut problems,
-    );
-    let gt_path = gt_diffuse.map(|d| d.join(name)).filter(|p| p.is_file());
-    let (pred, gt) = match gt_path {
-        Some(gt_path) => {
-            let gt = stored(&gt_path);
-            let err = match (&pred, &gt) {
-                (Ok((p, _)), Ok((g, _))) => pictures::error_map_from_pair(p, g)
-                    .context("prediction and ground truth differ in size")
-                    .map(|map| pictures::thumbnail_from_image(&map, pictures::THUMB_WIDTH)),
-                (Err(e), _) | (_, Err(e)) => Err(anyhow::anyhow!("{e:#}")),
-            };
-            pics.error = put("error", err, &mut problems);
-            (pred, Some(gt))
-        }
-        None => (pred, None),
+    pics.specular = if ready(SLOT_SPECULAR) {
+        link(SLOT_SPECULAR)
+    } else {
+        put(
+            SLOT_SPECULAR,
+            thumb_of(
+                &root.join("hlr/specular").join(name),
+                rec.input_is_linear,
+                pictures::SPECULAR_DISPLAY_GAIN,
+            ),
+            &mut problems,
+        )
     };
-    pics.clean = put(
-        "highlight-free",
-        pred.map(|s| thumb_from(s, rec.input_is_linear, 1.0)),
-        &mut problems,
-    );
+    let gt_path = gt_diffuse.map(|d| d.join(name)).filter(|p| p.is_file());
+    let clean_ready = ready(SLOT_CLEAN);
+    // The prediction is decoded once, for its thumbnail and the error map, and only when either needs it.
+    let pred = (gt_path.is_some() || !clean_ready).then(|| stored(&pred_dir.join(name)));
+    let gt = gt_path.map(|gt_path| {
+        let gt = stored(&gt_path);
+        let err = match (&pred, &gt) {
+            (Some(Ok((p, _))), Ok((g, _))) => pictures::error_map_from_pair(p, g)
+                .context("prediction and ground truth differ in size")
+                .map(|map| pictures::thumbnail_from_image(&map, pictures::THUMB_WIDTH)),
+            (Some(Err(e)), _) | (_, Err(e)) => Err(anyhow::anyhow!("{e:#}")),
+            (None, _) => Err(anyhow::anyhow!("the prediction was not read")),
+        };
+        pics.error = put("error", err, &mut problems);
+        gt
+    });
+    pics.clean = match pred {
+        Some(pred) if !clean_ready => put(
+            SLOT_CLEAN,
+            pred.map(|s| thumb_from(s, rec.input_is_linear, 1.0)),
+            &mut problems,
+        ),
+        _ => link(SLOT_CLEAN),
+    };
     if let Some(gt) = gt {
         pics.gt = put("gt", gt.map(|s| thumb_from(s, false, 1.0)), &mut problems);
     }
@@ -390,7 +440,13 @@ el.setAttribute('data-status',JSON.stringify({imgs:imgs.length,loaded:ok,rows:ro
 el.textContent='pictures loaded: '+ok+' of '+imgs.length+'; views: '+rows;});</script>";
 
 /// Writes the page to `html` and its pictures into `assets` (created), for the run in `root`.
-fn build_report(root: &Path, gt: Option<&Path>, html: &Path, assets: &Path) -> Result<()> {
+fn build_report(
+    root: &Path,
+    gt: Option<&Path>,
+    html: &Path,
+    assets: &Path,
+    premade: bool,
+) -> Result<()> {
     let rec = run_record_from(root)?;
     std::fs::create_dir_all(assets).with_context(|| format!("creating {}", assets.display()))?;
     let gt_root = ground_truth_root(&rec, gt);
@@ -424,7 +480,18 @@ fn build_report(root: &Path, gt: Option<&Path>, html: &Path, assets: &Path) -> R
         .views
         .par_iter()
         .enumerate()
-        .map(|(i, v)| view_pictures(i, v, &rec, &pred_dir, root, gt_diffuse.as_deref(), assets))
+        .map(|(i, v)| {
+            view_pictures(
+                i,
+                v,
+                &rec,
+                &pred_dir,
+                root,
+                gt_diffuse.as_deref(),
+                assets,
+                premade,
+            )
+        })
         .collect();
 
     let mut lighting_files = Vec::new();

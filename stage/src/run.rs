@@ -12,8 +12,8 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use colmap_io::{
-    read_image, read_ply, read_reconstruction, write_exr, write_image, write_ply, Encoding,
-    ImageInfo, Layout, Mesh, Reconstruction, RgbImage, Workspace,
+    read_image_stored, read_ply, read_reconstruction, write_exr, write_image, write_ply, Encoding,
+    ImageInfo, Layout, Mesh, Reconstruction, RgbImage, StoredImage, Workspace,
 };
 use hlr_solver::model::ReflectionModel;
 use hlr_solver::pipeline::{
@@ -27,14 +27,15 @@ use serde_json::json;
 
 use crate::cli::{InputEncoding, ModelArg, RunArgs};
 use crate::output::AtomicOutput;
+use crate::report::ViewThumbnails;
 use crate::single_image::{self, LightChroma};
 
 /// One input view, decoded.
 struct LoadedView {
     /// Index into the reconstruction's images.
     image_index: usize,
-    /// Linear RGB.
-    rgb: RgbImage,
+    /// The image as the file stores it (8-bit codes take a quarter of linear floats' memory).
+    image: StoredImage,
     /// How the file was stored, to write the output the same way.
     info: ImageInfo,
 }
@@ -93,14 +94,14 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     let mut views = load_views(&ws, &rec, encoding, quiet)?;
     let read_s = t_read.elapsed().as_secs_f64();
 
-    let images: Vec<ImageRef<'_>> = views
-        .iter()
-        .map(|v| ImageRef {
-            width: v.rgb.width,
-            height: v.rgb.height,
-            data: &v.rgb.data,
-        })
-        .collect();
+    // The single-image methods work on linear floats: decoded for them only (the multi-view method reads the
+    // stored codes, and decodes one view at a time where it needs floats).
+    let linear: Vec<RgbImage> = if method.is_some() {
+        views.iter().map(|v| v.image.linear()).collect()
+    } else {
+        Vec::new()
+    };
+    let images: Vec<ImageRef<'_>> = linear.iter().map(ImageRef::from).collect();
     let settings = settings_from_args(args, encoding, &views);
     // The output folder is begun before the solve: the multi-view separation hands each view's images over
     // as soon as they are made, and they are written and dropped at once (one view's outputs in memory).
@@ -128,7 +129,10 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
         let counts = made
             .into_par_iter()
             .enumerate()
-            .map(|(j, vs)| write_view(&out, images_rel, view_name(j), &views[j].info, vs, chroma))
+            .map(|(j, vs)| {
+                let view = (j, view_name(j), &views[j].image);
+                write_view(&out, images_rel, view, &views[j].info, vs, chroma)
+            })
             .collect::<Result<Vec<_>>>()?;
         Ok(Separation {
             light,
@@ -147,10 +151,12 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
                 let t = Instant::now();
                 let done = off
                     .map_or(Ok(()), |m| {
-                        single_image::fill_off_mesh(&mut vs, m, &images[j], chroma)
+                        let linear = views[j].image.linear();
+                        single_image::fill_off_mesh(&mut vs, m, &ImageRef::from(&linear), chroma)
                     })
                     .and_then(|()| {
-                        write_view(&out, images_rel, view_name(j), &views[j].info, vs, chroma)
+                        let view = (j, view_name(j), &views[j].image);
+                        write_view(&out, images_rel, view, &views[j].info, vs, chroma)
                     });
                 views_write_s += t.elapsed().as_secs_f64();
                 match done {
@@ -189,8 +195,9 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     // The decoded inputs are done with (the report page reads the files): at full resolution they are
     // gigabytes the page would otherwise add to.
     drop(images);
+    drop(linear);
     for v in &mut views {
-        v.rgb = RgbImage::new(0, 0);
+        v.image = RgbImage::new(0, 0).into();
     }
     let total_s = t_start.elapsed().as_secs_f64();
     let report = report_json(
@@ -317,11 +324,7 @@ fn separate_multiview(
                     name: &im.name,
                     camera: cam,
                     cam_from_world: im.cam_from_world,
-                    image: ImageRef {
-                        width: v.rgb.width,
-                        height: v.rgb.height,
-                        data: &v.rgb.data,
-                    },
+                    image: (&v.image).into(),
                     saturated: None,
                 }
             })
@@ -419,13 +422,13 @@ fn load_views(
                     ws.sparse_dir.display()
                 );
             }
-            let (rgb, info) = read_image(&path, encoding)?;
+            let (image, info) = read_image_stored(&path, encoding)?;
             let cam = rec
                 .camera(im.camera_id)
                 .with_context(|| format!("image {} refers to camera {}, which the model lacks", im.name, im.camera_id))?;
-            colmap_io::check_size(&path, &rgb, cam.width, cam.height)?;
+            colmap_io::check_dimensions(&path, (image.width, image.height), cam.width, cam.height)?;
             bar.inc(1);
-            Ok(LoadedView { image_index: i, rgb, info })
+            Ok(LoadedView { image_index: i, image, info })
         })
         .collect::<Result<Vec<_>>>()?;
     bar.finish_and_clear();
@@ -490,10 +493,11 @@ fn rgb_image(width: u32, height: u32, data: Vec<f32>) -> RgbImage {
 /// was stored (`info`), and under `hlr/` the specular image and the linear EXR of the specular and the
 /// diffuse (two at a time). Takes the view's images by value (they move into the files' buffers) and returns
 /// what stays of it.
+/// Writes view `index`'s images (`input` is its decoded input, for the report page's thumbnails).
 fn write_view(
     out: &AtomicOutput,
     images_rel: &str,
-    name: &str,
+    (index, name, input): (usize, &str, &StoredImage),
     info: &ImageInfo,
     vs: ViewSeparation,
     chroma: [f64; 3],
@@ -510,6 +514,15 @@ fn write_view(
         || -> Result<()> {
             let clean = rgb_image(w, h, highlight_free);
             write_image(out.file(&format!("{images_rel}/{name}"))?, &clean, info)?;
+            let thumbs = ViewThumbnails {
+                input,
+                clean: &clean,
+                specular: &spec,
+            };
+            let assets = out.root().join(crate::report::REPORT_ASSETS);
+            std::fs::create_dir_all(&assets)
+                .with_context(|| format!("creating {}", assets.display()))?;
+            crate::report::write_view_thumbnails(&assets, index, &thumbs)?;
             drop(clean);
             let diffuse = rgb_image(w, h, diffuse);
             write_exr(

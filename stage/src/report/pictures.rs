@@ -7,7 +7,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use colmap_io::image_file::{Encoding, FileFormat, ImageInfo};
-use colmap_io::{write_image, RgbImage};
+use colmap_io::{write_image, RgbImage, StoredImage};
 use hlr_solver::sh::{self, SH_COUNT};
 use plotters::prelude::*;
 
@@ -35,31 +35,72 @@ pub fn write_png(path: &Path, img: &RgbImage) -> Result<()> {
     write_image(path, img, &PNG_DISPLAY).with_context(|| format!("writing {}", path.display()))
 }
 
-/// The display values of an image read with `Encoding::Linear` (code values over full scale): integer images
-/// stored sRGB-encoded are shown as stored; float images (EXR, float TIFF) and integer images declared linear
-/// (`--input-encoding linear`) hold light, so they get the sRGB curve.
-pub fn display_from_stored(
+/// The linear light of an image read with `Encoding::Linear` (code values over full scale): integer images
+/// stored sRGB-encoded are decoded through the sRGB curve; float images (EXR, float TIFF) and integer images
+/// declared linear (`--input-encoding linear`) hold light already.
+pub fn linear_from_stored(
     mut img: RgbImage,
     info: &ImageInfo,
     integer_is_linear: bool,
 ) -> RgbImage {
     let float = info.format == FileFormat::Exr || info.bit_depth == 32;
-    if float || integer_is_linear {
+    if !(float || integer_is_linear) {
         for v in &mut img.data {
-            *v = colmap_io::srgb::srgb_from_linear(v.max(0.0));
+            *v = colmap_io::srgb::linear_from_srgb(v.clamp(0.0, 1.0));
         }
     }
     img
 }
 
+/// The display thumbnail of a linear-light image: [`THUMB_WIDTH`] wide, each pixel the mean light of the
+/// pixels it covers, then sRGB-encoded and multiplied by `gain` (clipped to [0, 1]). Averaging light, not code
+/// values, lets `hlr run` make it from the images in memory and `hlr report` from the files alike.
+pub fn display_thumbnail_from_linear(img: &RgbImage, gain: f32) -> RgbImage {
+    display_from_light(thumbnail_from_image(img, THUMB_WIDTH), gain)
+}
+
+/// [`display_thumbnail_from_linear`] of a stored image (its codes decoded pixel by pixel).
+pub fn display_thumbnail_from_stored(img: &StoredImage, gain: f32) -> RgbImage {
+    let thumb = thumbnail_from_pixels(img.width, img.height, |p| img.rgb(p), THUMB_WIDTH);
+    display_from_light(thumb, gain)
+}
+
+/// Linear light as display values: sRGB-encoded, times `gain`, clipped to [0, 1].
+fn display_from_light(mut t: RgbImage, gain: f32) -> RgbImage {
+    for v in &mut t.data {
+        *v = (colmap_io::srgb::srgb_from_linear(v.max(0.0)) * gain).clamp(0.0, 1.0);
+    }
+    t
+}
+
 /// `img` scaled to `width` pixels wide (aspect kept, at least one row) by averaging the source pixels each
 /// output pixel covers (nearest pixel when enlarging).
 pub fn thumbnail_from_image(img: &RgbImage, width: u32) -> RgbImage {
-    let (sw, sh) = (img.width.max(1) as usize, img.height.max(1) as usize);
+    if img.data.len() < img.pixel_count() * 3 {
+        return thumbnail_from_pixels(img.width, img.height, |_| [0.0; 3], width);
+    }
+    thumbnail_from_pixels(
+        img.width,
+        img.height,
+        |p| [img.data[3 * p], img.data[3 * p + 1], img.data[3 * p + 2]],
+        width,
+    )
+}
+
+/// The thumbnail of a `source_width × source_height` image whose pixel `p` (`row * width + column`) is
+/// `pixel(p)`: `width` pixels wide (aspect kept, at least one row), each the mean of the source pixels it
+/// covers (nearest pixel when enlarging).
+pub fn thumbnail_from_pixels(
+    source_width: u32,
+    source_height: u32,
+    pixel: impl Fn(usize) -> [f32; 3],
+    width: u32,
+) -> RgbImage {
+    let (sw, sh) = (source_width.max(1) as usize, source_height.max(1) as usize);
     let w = width.max(1) as usize;
     let h = ((sh as f64 * w as f64 / sw as f64).round() as usize).max(1);
     let mut out = RgbImage::new(w as u32, h as u32);
-    if img.data.len() < sw * sh * 3 {
+    if source_width == 0 || source_height == 0 {
         return out;
     }
     for y in 0..h {
@@ -71,9 +112,8 @@ pub fn thumbnail_from_image(img: &RgbImage, width: u32) -> RgbImage {
             let mut sum = [0.0f64; 3];
             for yy in y0..y1 {
                 for xx in x0..x1 {
-                    let i = (yy * sw + xx) * 3;
-                    for (s, v) in sum.iter_mut().zip(&img.data[i..i + 3]) {
-                        *s += *v as f64;
+                    for (s, v) in sum.iter_mut().zip(pixel(yy * sw + xx)) {
+                        *s += v as f64;
                     }
                 }
             }
@@ -85,14 +125,6 @@ pub fn thumbnail_from_image(img: &RgbImage, width: u32) -> RgbImage {
         }
     }
     out
-}
-
-/// `img` with every value multiplied by `gain` and clipped to [0, 1].
-pub fn scaled(mut img: RgbImage, gain: f32) -> RgbImage {
-    for v in &mut img.data {
-        *v = (*v * gain).clamp(0.0, 1.0);
-    }
-    img
 }
 
 /// A perceptually ordered dark-to-bright colour ramp (black, purple, red, orange, pale yellow), `t` in [0, 1].
@@ -335,6 +367,55 @@ mod tests {
         let up = thumbnail_from_image(&img, 8);
         assert_eq!((up.width, up.height), (8, 4));
         assert_eq!(up.get(1, 1), [1.0; 3]);
+    }
+
+    #[test]
+    fn display_thumbnail_averages_light_then_encodes() {
+        // Half the pixels black, half at linear 1: the mean light is 0.5, shown as sRGB(0.5) ≈ 0.735.
+        let mut img = RgbImage::new(2 * THUMB_WIDTH, 2);
+        for x in (0..img.width).step_by(2) {
+            img.set(x, 0, [1.0; 3]);
+            img.set(x, 1, [1.0; 3]);
+        }
+        let t = display_thumbnail_from_linear(&img, 1.0);
+        assert_eq!((t.width, t.height), (THUMB_WIDTH, 1));
+        let want = colmap_io::srgb::srgb_from_linear(0.5);
+        assert!(
+            t.data.iter().all(|v| (v - want).abs() < 1e-5),
+            "{:?}",
+            &t.data[..3]
+        );
+        // The gain scales display values and clips.
+        let bright = display_thumbnail_from_linear(&img, 2.0);
+        assert!(bright.data.iter().all(|v| *v == 1.0));
+    }
+
+    #[test]
+    fn linear_from_stored_decodes_only_srgb_integers() {
+        let png8 = ImageInfo {
+            format: FileFormat::Png,
+            bit_depth: 8,
+            channels: 3,
+            encoding: Encoding::Srgb,
+        };
+        let mut img = RgbImage::new(1, 1);
+        img.set(0, 0, [0.5, 0.0, 1.0]);
+        let lin = linear_from_stored(img.clone(), &png8, false);
+        assert!((lin.get(0, 0)[0] - colmap_io::srgb::linear_from_srgb(0.5)).abs() < 1e-6);
+        assert_eq!(lin.get(0, 0)[2], 1.0);
+        assert_eq!(
+            linear_from_stored(img.clone(), &png8, true).get(0, 0),
+            [0.5, 0.0, 1.0]
+        );
+        let exr = ImageInfo {
+            format: FileFormat::Exr,
+            bit_depth: 32,
+            ..png8
+        };
+        assert_eq!(
+            linear_from_stored(img, &exr, false).get(0, 0),
+            [0.5, 0.0, 1.0]
+        );
     }
 
     #[test]
