@@ -86,6 +86,8 @@ pub struct Problem {
     pub views: Vec<ViewSamples>,
     /// SH basis at the Fibonacci directions of `E_NN` (eq. 17).
     pub sphere_basis: Vec<[f64; SH_COUNT]>,
+    /// Number of vertices (kept when [`Problem::release_geometry`] frees the positions and normals).
+    vertices: usize,
 }
 
 impl Problem {
@@ -101,6 +103,7 @@ impl Problem {
             .map(sh_basis)
             .collect();
         Problem {
+            vertices: positions.len(),
             positions,
             normals,
             views,
@@ -110,7 +113,15 @@ impl Problem {
 
     /// Number of vertices.
     pub fn vertex_count(&self) -> usize {
-        self.positions.len()
+        self.vertices
+    }
+
+    /// Frees the positions and normals, keeping the vertex count: for the robust stage, whose rounds need
+    /// only the samples (at 24 Mpixel the subdivided mesh's geometry is 0.8 GB). The energies of
+    /// [`crate::energy`] need the geometry and must not be evaluated afterwards.
+    pub fn release_geometry(&mut self) {
+        self.positions = Vec::new();
+        self.normals = Vec::new();
     }
 
     /// `Σ_j |Ω_j|`, the number of pixels in the data terms.

@@ -697,7 +697,7 @@ fn robust_stage(
         .map_err(SolverError::Mesh)?;
     let t_fine = std::time::Instant::now();
     let fine_normals = fine_mesh.normals.clone().unwrap_or_default();
-    let fine = problem_from_mesh(
+    let mut fine = problem_from_mesh(
         input,
         &fine_mesh.vertices,
         &fine_mesh.faces,
@@ -713,6 +713,8 @@ fn robust_stage(
     let Some(chroma) = chroma_from_cross_view(&fine, CHROMA_FRACTION).or(fallback) else {
         return Ok(None);
     };
+    // The rounds and the outputs read only the samples.
+    fine.release_geometry();
     tracing::info!(
         levels,
         vertices = fine.vertex_count(),

@@ -165,8 +165,11 @@ fn normalise_into(sum: &[[f64; 4]], fallback: [f64; 3], out: &mut [[f64; 3]]) {
 /// channels clamped to 0. `None` when no vertex is seen twice or the differences sum to nothing.
 pub fn chroma_from_cross_view(problem: &Problem, fraction: f64) -> Option<[f64; 3]> {
     let n = problem.vertex_count();
-    let mut lo = vec![[f64::INFINITY; 4]; n];
-    let mut hi = vec![[f64::NEG_INFINITY; 4]; n];
+    // Each vertex's darkest and brightest view mean, as f32 (12 bytes each instead of 32: at 24 Mpixel the
+    // subdivided mesh has tens of millions of vertices); brightness is the sum of the channels.
+    let lum = |m: &[f32; 3]| f64::from(m[0]) + f64::from(m[1]) + f64::from(m[2]);
+    let mut lo = vec![[f32::INFINITY; 3]; n];
+    let mut hi = vec![[f32::NEG_INFINITY; 3]; n];
     let mut acc = vec![[0.0f64; 4]; n];
     let mut scratch = Vec::new();
     for view in &problem.views {
@@ -212,25 +215,30 @@ pub fn chroma_from_cross_view(problem: &Problem, fraction: f64) -> Option<[f64; 
                     let n = widen(normals[v]);
                     let facing = o[0] * n[0] + o[1] * n[1] + o[2] * n[2];
                     if a[3] >= 0.5 && facing >= MIN_FACING {
-                        let m = [a[0] / a[3], a[1] / a[3], a[2] / a[3]];
-                        let lum = m[0] + m[1] + m[2];
-                        if lum < l[3] {
-                            *l = [m[0], m[1], m[2], lum];
+                        let m = [0, 1, 2].map(|k| (a[k] / a[3]) as f32);
+                        let bright = lum(&m);
+                        if bright < lum(l) {
+                            *l = m;
                         }
-                        if lum > h[3] {
-                            *h = [m[0], m[1], m[2], lum];
+                        if bright > lum(h) {
+                            *h = m;
                         }
                     }
                     *a = [0.0; 4];
                 }
             });
     }
+    drop(acc);
     let mut diffs: Vec<[f64; 4]> = lo
         .iter()
         .zip(&hi)
-        .filter(|(l, h)| l[3].is_finite() && h[3] > l[3])
-        .map(|(l, h)| [h[0] - l[0], h[1] - l[1], h[2] - l[2], h[3] - l[3]])
+        .filter(|(l, h)| lum(l).is_finite() && lum(h) > lum(l))
+        .map(|(l, h)| {
+            let d = [0, 1, 2].map(|k| f64::from(h[k]) - f64::from(l[k]));
+            [d[0], d[1], d[2], d[0] + d[1] + d[2]]
+        })
         .collect();
+    drop((lo, hi));
     if diffs.is_empty() {
         return None;
     }
