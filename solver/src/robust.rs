@@ -296,12 +296,20 @@ fn blur_columns(src: &[f64], dst: &mut [f64], width: usize, taps: &[f64], radius
 
 /// A normalised Gaussian blur of `value` over the pixels where `weight > 0` (separable, radius 3σ; taps
 /// outside the image are left out).
-fn masked_blur(width: usize, height: usize, value: &mut [f64], weight: &mut [f64], sigma: f64) {
+fn masked_blur(
+    width: usize,
+    height: usize,
+    value: &mut [f64],
+    weight: &mut [f64],
+    sigma: f64,
+    tmp: &mut Vec<f64>,
+) {
     if sigma <= 0.0 || width == 0 || height == 0 {
         return;
     }
     let (radius, taps) = gaussian_taps(sigma);
-    let mut tmp = vec![0.0; value.len()];
+    tmp.clear();
+    tmp.resize(value.len(), 0.0);
     for buf in [value, weight] {
         tmp.par_chunks_mut(width)
             .zip(buf.par_chunks(width))
@@ -317,6 +325,33 @@ pub(crate) fn blurred_over_samples(view: &ViewSamples, values: Vec<f64>, sigma: 
     if sigma <= 0.0 || view.is_empty() {
         return values;
     }
+    let mut out = Vec::new();
+    blur_over_samples_into(view, &values, sigma, &mut BlurBuffers::default(), &mut out);
+    out
+}
+
+/// The image-sized buffers of [`blur_over_samples_into`], kept from one view and round to the next (at
+/// full resolution, allocating them afresh costs a page fault per 4 KiB each time).
+#[derive(Debug, Default)]
+pub(crate) struct BlurBuffers {
+    value: Vec<f64>,
+    weight: Vec<f64>,
+    tmp: Vec<f64>,
+}
+
+/// [`blurred_over_samples`] of `values` into `out`, with its image-sized buffers in `buffers`.
+pub(crate) fn blur_over_samples_into(
+    view: &ViewSamples,
+    values: &[f64],
+    sigma: f64,
+    buffers: &mut BlurBuffers,
+    out: &mut Vec<f64>,
+) {
+    if sigma <= 0.0 || view.is_empty() {
+        out.clear();
+        out.extend_from_slice(values);
+        return;
+    }
     // Blur only the samples' bounding box: the pixels outside it carry value and weight 0, so the
     // result inside is the same as over the whole image (and a face is a fraction of the frame).
     let w = view.width as usize;
@@ -330,30 +365,38 @@ pub(crate) fn blurred_over_samples(view: &ViewSamples, values: Vec<f64>, sigma: 
     }
     let (cw, ch) = (x1 + 1 - x0, y1 + 1 - y0);
     let crop = |p: u32| (p as usize / w - y0) * cw + (p as usize % w - x0);
-    let mut value = vec![0.0; cw * ch];
-    let mut weight = vec![0.0; cw * ch];
+    let BlurBuffers { value, weight, tmp } = buffers;
+    for buf in [&mut *value, &mut *weight] {
+        buf.clear();
+        buf.resize(cw * ch, 0.0);
+    }
     for (s, &p) in view.pixel.iter().enumerate() {
         value[crop(p)] = values[s];
         weight[crop(p)] = 1.0;
     }
-    masked_blur(cw, ch, &mut value, &mut weight, sigma);
+    masked_blur(cw, ch, value, weight, sigma, tmp);
     view.pixel
-        .iter()
+        .par_iter()
+        .with_min_len(4096)
         .map(|&p| value[crop(p)] / weight[crop(p)].max(1e-12))
-        .collect()
+        .collect_into_vec(out);
 }
 
-/// One view's half of a round at a per-vertex diffuse: each sample's `g` and Huber weight, and the view's
-/// share of the objective.
-struct ViewRound {
+/// One view's half of a round at a per-vertex diffuse, in buffers kept from view to view and round to
+/// round: each sample's `g` and Huber weight, and the view's share of the objective.
+#[derive(Debug, Default)]
+struct RoundBuffers {
+    /// The residual `I − D` per sample.
+    residual: Vec<[f64; 3]>,
+    /// The residual along `C` per sample.
+    along: Vec<f64>,
     /// `g` per sample: the residual along `C`, smoothed within the view, through the garrote of `μ`.
     g: Vec<f64>,
     /// The Huber weight of each sample's residual `I − D − g C` (for the next diffuse).
     weight: Vec<f64>,
-    /// Sum over the samples of the Huber loss of that residual.
-    loss: f64,
-    /// Sum over the samples of `g`.
-    g_sum: f64,
+    /// The Huber loss of each sample's residual.
+    loss: Vec<f64>,
+    blur: BlurBuffers,
 }
 
 /// One pass of the alternation over every view at a diffuse (see `robust_separation`).
@@ -368,15 +411,22 @@ struct Pass {
     g: Vec<Vec<f32>>,
 }
 
-/// [`ViewRound`] for `view` at `diffuse`: the residual `I − D` is rendered once and gives `g`, the
-/// weights and the loss (the diffuse update then needs no rendering: it averages `I − g C`).
+/// The view's share of the objective: sums over its samples of the Huber loss and of `g`.
+struct ViewShare {
+    loss: f64,
+    g_sum: f64,
+}
+
+/// One round of `view` at `diffuse` into `buf` (`g` and the weights): the residual `I − D` is rendered once
+/// and gives `g`, the weights and the loss (the diffuse update then needs no rendering: it averages `I − g C`).
 fn view_round(
     view: &ViewSamples,
     diffuse: &[[f64; 3]],
     chroma: [f64; 3],
     settings: &RobustSettings,
-) -> ViewRound {
-    let residual: Vec<[f64; 3]> = (0..view.len())
+    buf: &mut RoundBuffers,
+) -> ViewShare {
+    (0..view.len())
         .into_par_iter()
         .with_min_len(4096)
         .map(|s| {
@@ -384,36 +434,39 @@ fn view_round(
             let dd = render3(view, s, diffuse);
             [0, 1, 2].map(|k| i[k] - dd[k])
         })
-        .collect();
-    let along: Vec<f64> = residual
+        .collect_into_vec(&mut buf.residual);
+    buf.residual
         .par_iter()
         .with_min_len(4096)
         .map(|r| (0..3).map(|k| r[k] * chroma[k]).sum())
-        .collect();
-    let smoothed = blurred_over_samples(view, along, settings.smoothing);
+        .collect_into_vec(&mut buf.along);
+    blur_over_samples_into(
+        view,
+        &buf.along,
+        settings.smoothing,
+        &mut buf.blur,
+        &mut buf.g,
+    );
     // The non-negative garrote of the L1 prior's support: zero below μ like the soft threshold, but
     // `a − μ²/a` above it, so a clear highlight is removed whole instead of being shrunk by μ everywhere.
     let mu = settings.prior;
-    let g: Vec<f64> = smoothed
-        .into_iter()
-        .map(|a| if a > mu { a - mu * mu / a } else { 0.0 })
-        .collect();
+    for a in &mut buf.g {
+        *a = if *a > mu { *a - mu * mu / *a } else { 0.0 };
+    }
     let delta = settings.huber;
-    let (weight, losses): (Vec<f64>, Vec<f64>) = residual
+    buf.residual
         .par_iter()
-        .zip(&g)
+        .zip(&buf.g)
         .with_min_len(4096)
         .map(|(r, &gs)| {
             let e = [0, 1, 2].map(|k| r[k] - gs * chroma[k]);
             let len = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
             (huber_weight(len, delta), huber_loss(len, delta))
         })
-        .unzip();
-    ViewRound {
-        loss: losses.iter().sum(),
-        g_sum: g.iter().sum(),
-        g,
-        weight,
+        .unzip_into_vecs(&mut buf.weight, &mut buf.loss);
+    ViewShare {
+        loss: buf.loss.iter().sum(),
+        g_sum: buf.g.iter().sum(),
     }
 }
 
@@ -488,7 +541,8 @@ pub fn robust_separation(
     // time; the last pass keeps g (as f32) for the output. The sums are the same, added in the same order, as
     // a pass over all views' g and weights would give.
     // `sums` is the previous pass's buffer, reused (zeroed) so that two never live at once.
-    let pass_at =
+    let mut buf = RoundBuffers::default();
+    let mut pass_at =
         |diffuse: &[[f64; 3]], mut sums: Vec<[f64; 4]>, next: bool, keep_g: bool| -> Pass {
             sums.clear();
             if next {
@@ -504,17 +558,18 @@ pub fn robust_separation(
             };
             let mut scratch = Vec::new();
             for view in &problem.views {
-                let r = view_round(view, diffuse, chroma, settings);
-                pass.loss += r.loss;
-                pass.g_sum += r.g_sum;
+                let share = view_round(view, diffuse, chroma, settings, &mut buf);
+                pass.loss += share.loss;
+                pass.g_sum += share.g_sum;
                 if next {
+                    let (g, weight) = (&buf.g, &buf.weight);
                     add_view_to_vertices(view, &mut scratch, &mut pass.sums, |s| {
                         let i = view.rgb(s).map(f64::from);
-                        ([0, 1, 2].map(|k| i[k] - r.g[s] * chroma[k]), r.weight[s])
+                        ([0, 1, 2].map(|k| i[k] - g[s] * chroma[k]), weight[s])
                     });
                 }
                 if keep_g {
-                    pass.g.push(r.g.iter().map(|&x| x as f32).collect());
+                    pass.g.push(buf.g.iter().map(|&x| x as f32).collect());
                 }
             }
             pass
@@ -573,7 +628,7 @@ mod tests {
         let value: Vec<f64> = (0..w * h).map(|i| ((i * 37 % 11) as f64) - 4.0).collect();
         let weight: Vec<f64> = (0..w * h).map(|i| f64::from(i % 3 != 0)).collect();
         let (mut v, mut m) = (value.clone(), weight.clone());
-        masked_blur(w, h, &mut v, &mut m, sigma);
+        masked_blur(w, h, &mut v, &mut m, sigma, &mut Vec::new());
         let radius = (3.0 * sigma).ceil() as isize;
         let gauss = |d: isize, sigma: f64| (-0.5 * (d as f64 / sigma).powi(2)).exp();
         let g = |d: isize| gauss(d, sigma);
@@ -604,7 +659,7 @@ mod tests {
         // A single row and a single column blur along their one dimension only.
         let mut row = vec![0.0, 0.0, 1.0, 0.0, 0.0];
         let mut ones = vec![1.0; 5];
-        masked_blur(5, 1, &mut row, &mut ones, 1.0);
+        masked_blur(5, 1, &mut row, &mut ones, 1.0, &mut Vec::new());
         let g1 = |d: isize| gauss(d, 1.0);
         assert!((row[2] - 1.0).abs() < 1e-12 && (row[1] - g1(1)).abs() < 1e-12);
         assert!((ones[0] - (1.0 + g1(1) + g1(2) + g1(3))).abs() < 1e-12);
