@@ -106,8 +106,76 @@ pub fn linear_from_srgb16(code: u16) -> f32 {
 }
 
 /// The 8-bit sRGB code value of a linear value: encoded, clamped to 0..=1, rounded to nearest; NaN gives 0.
+///
+/// The same code as [`srgb8_from_formula`], found without a `powf`: the curve is monotone, so each code
+/// starts at a threshold (the smallest `f32` the formula gives that code), and a table indexed by the
+/// value's top bits says which code its bucket of floats starts at (writing an image spent most of its time
+/// in `powf` otherwise).
 pub fn srgb8_from_linear(linear: f32) -> u8 {
+    let encoder = srgb8_encoder();
+    // Below the first threshold (0, negatives, NaN) the code is 0; at or above the last, 255.
+    if !(linear >= encoder.thresholds[0]) {
+        return 0;
+    }
+    if linear >= encoder.thresholds[254] {
+        return 255;
+    }
+    // `linear` is positive and below 1 here, so its bits order as its values and index the buckets.
+    let bucket = (linear.to_bits() >> BUCKET_SHIFT) as usize;
+    let mut code = encoder.bucket_start[bucket];
+    while code < 255 && linear >= encoder.thresholds[usize::from(code)] {
+        code += 1;
+    }
+    code
+}
+
+/// The 8-bit sRGB code value of a linear value by the formula: [`srgb_from_linear`], clamped to 0..=1,
+/// times 255, rounded to nearest; NaN gives 0.
+pub fn srgb8_from_formula(linear: f32) -> u8 {
     unit_to_code(srgb_from_linear(linear), 255.0) as u8
+}
+
+/// Bits dropped from an `f32` to find its bucket: buckets of 2^15 floats hold at most two code thresholds.
+const BUCKET_SHIFT: u32 = 15;
+
+/// The tables of [`srgb8_from_linear`].
+struct Srgb8Encoder {
+    /// Entry `k − 1`: the smallest non-negative `f32` that [`srgb8_from_formula`] maps to `k` or above.
+    thresholds: Vec<f32>,
+    /// Per bucket of floats (bits `>> BUCKET_SHIFT`, up to 1.0), the code of its first float.
+    bucket_start: Vec<u8>,
+}
+
+fn srgb8_encoder() -> &'static Srgb8Encoder {
+    static ENCODER: OnceLock<Srgb8Encoder> = OnceLock::new();
+    ENCODER.get_or_init(|| {
+        let one = 1.0f32.to_bits();
+        let thresholds: Vec<f32> = (1..=255u8)
+            .map(|k| {
+                // Bisection over the bit patterns of [0, 1]: code(0) = 0 < k ≤ 255 = code(1).
+                let (mut lo, mut hi) = (0u32, one);
+                while hi - lo > 1 {
+                    let mid = lo + (hi - lo) / 2;
+                    if srgb8_from_formula(f32::from_bits(mid)) >= k {
+                        hi = mid;
+                    } else {
+                        lo = mid;
+                    }
+                }
+                f32::from_bits(hi)
+            })
+            .collect();
+        let bucket_start = (0..=(one >> BUCKET_SHIFT))
+            .map(|b| {
+                let first = f32::from_bits(b << BUCKET_SHIFT);
+                thresholds.partition_point(|&t| t <= first) as u8
+            })
+            .collect();
+        Srgb8Encoder {
+            thresholds,
+            bucket_start,
+        }
+    })
 }
 
 /// The 16-bit sRGB code value of a linear value: encoded, clamped to 0..=1, rounded to nearest; NaN gives 0.
@@ -167,6 +235,64 @@ mod tests {
                 code,
                 "code {code}"
             );
+        }
+    }
+
+    #[test]
+    fn the_table_encoder_gives_the_formula_code() {
+        let encoder = srgb8_encoder();
+        // Around every threshold, ulp by ulp.
+        for &t in &encoder.thresholds {
+            let bits = t.to_bits();
+            for b in bits.saturating_sub(64)..=bits + 64 {
+                let x = f32::from_bits(b);
+                assert_eq!(srgb8_from_linear(x), srgb8_from_formula(x), "at {x:e}");
+            }
+        }
+        // At every bucket's first and last float, and outside the range.
+        for b in 0..encoder.bucket_start.len() as u32 {
+            for x in [b << BUCKET_SHIFT, ((b + 1) << BUCKET_SHIFT) - 1].map(f32::from_bits) {
+                assert_eq!(srgb8_from_linear(x), srgb8_from_formula(x), "at {x:e}");
+            }
+        }
+        for x in [
+            f32::NAN,
+            -0.0,
+            -1.0,
+            f32::NEG_INFINITY,
+            1.0,
+            1.5,
+            f32::INFINITY,
+            f32::MIN_POSITIVE,
+        ] {
+            assert_eq!(srgb8_from_linear(x), srgb8_from_formula(x), "at {x:e}");
+        }
+        // No bucket spans more thresholds than the scan expects to walk.
+        for w in encoder.bucket_start.windows(2) {
+            assert!(w[1] - w[0] <= 2, "{w:?}");
+        }
+    }
+
+    /// Every float of [0, 1] (about 10^9; seconds in a release build, run with `--ignored`).
+    #[test]
+    #[ignore = "exhaustive: cargo test --release -p colmap-io -- --ignored every_unit_float"]
+    fn every_unit_float_encodes_as_the_formula_does() {
+        for b in 0..=1.0f32.to_bits() {
+            let x = f32::from_bits(b);
+            assert_eq!(srgb8_from_linear(x), srgb8_from_formula(x), "at {x:e}");
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn table_and_formula_agree_everywhere(bits in any::<u32>()) {
+            let x = f32::from_bits(bits);
+            prop_assert_eq!(srgb8_from_linear(x), srgb8_from_formula(x));
+        }
+
+        #[test]
+        fn table_and_formula_agree_on_the_unit_range(x in 0.0f32..=1.0) {
+            prop_assert_eq!(srgb8_from_linear(x), srgb8_from_formula(x));
         }
     }
 
