@@ -114,7 +114,7 @@ pub fn linear_from_srgb16(code: u16) -> f32 {
 pub fn srgb8_from_linear(linear: f32) -> u8 {
     let encoder = srgb8_encoder();
     // Below the first threshold (0, negatives, NaN) the code is 0; at or above the last, 255.
-    if !(linear >= encoder.thresholds[0]) {
+    if linear.is_nan() || linear < encoder.thresholds[0] {
         return 0;
     }
     if linear >= encoder.thresholds[254] {

@@ -314,7 +314,7 @@ fn masked_blur(
         tmp.par_chunks_mut(width)
             .zip(buf.par_chunks(width))
             .for_each(|(out, row)| blur_row(row, out, &taps, radius));
-        blur_columns(&tmp, buf, width, &taps, radius);
+        blur_columns(tmp, buf, width, &taps, radius);
     }
 }
 
