@@ -32,10 +32,9 @@ pub fn ratio_specular_from_image(
     image: ViewImage<'_>,
     chroma: [f64; 3],
 ) -> Result<Vec<f32>, BaselineError> {
-    let linear = image.linear();
+    let linear = image.linear().into_owned();
     let (_, specular, _) =
-        Baseline::Shen2013.separate(&linear, image.width(), image.height(), Some(chroma))?;
-    drop(linear);
+        Baseline::Shen2013.separate_owned(linear, image.width(), image.height(), Some(chroma))?;
     Ok(view
         .pixel
         .par_iter()

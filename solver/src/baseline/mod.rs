@@ -118,22 +118,40 @@ impl Baseline {
         height: u32,
         illuminant: Option<[f64; 3]>,
     ) -> Result<BaselineOutput, BaselineError> {
-        let image = ImageRef {
+        check_image(ImageRef {
             width,
             height,
             data: image,
+        })?;
+        self.separate_owned(image.to_vec(), width, height, illuminant)
+    }
+
+    /// [`Baseline::separate`] of an image the caller hands over: it is balanced in place, so a
+    /// full-resolution view costs one image buffer less.
+    pub fn separate_owned(
+        self,
+        mut image: Vec<f32>,
+        width: u32,
+        height: u32,
+        illuminant: Option<[f64; 3]>,
+    ) -> Result<BaselineOutput, BaselineError> {
+        let view = ImageRef {
+            width,
+            height,
+            data: &image,
         };
-        check_image(image)?;
+        check_image(view)?;
         let gamma = match illuminant {
             Some(given) => chroma::chromaticity_of_illuminant(given)?,
-            None => estimate_illuminant_iic(image)?,
+            None => estimate_illuminant_iic(view)?,
         };
         let scale = gamma.map(|g| (3.0 * g) as f32);
-        let balanced: Vec<f32> = image
-            .data
-            .chunks_exact(3)
-            .flat_map(|p| [p[0] / scale[0], p[1] / scale[1], p[2] / scale[2]])
-            .collect();
+        for p in image.chunks_exact_mut(3) {
+            for c in 0..3 {
+                p[c] /= scale[c];
+            }
+        }
+        let balanced = image;
         let mut out = self.separate_white(ImageRef {
             width,
             height,

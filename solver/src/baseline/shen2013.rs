@@ -82,10 +82,10 @@ impl RatioInputs {
 
     /// Steps 5-6: the median ratio per cluster (`labels[i]` in `0..clusters`, `None` outside the mask) and
     /// the separation.
-    pub fn separate(&self, labels: &[Option<usize>], clusters: usize) -> Separated {
+    pub fn separate(&self, labels: &[Option<u32>], clusters: usize) -> Separated {
         let mut samples: Vec<Vec<f32>> = vec![Vec::new(); clusters];
         for (p, l) in self.pixels.iter().zip(labels) {
-            if let Some(k) = *l {
+            if let Some(k) = l.map(|k| k as usize) {
                 let (min, max) = (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]));
                 let range = max - min;
                 if range > self.mean_min {
@@ -105,7 +105,7 @@ impl RatioInputs {
             })
             .collect();
         separated_from_grey_specular(self.pixels.as_flattened(), |i, p| {
-            match labels[i].and_then(|k| ratio[k]) {
+            match labels[i].and_then(|k| ratio[k as usize]) {
                 Some(q) => {
                     let (min, max) = (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]));
                     (max - q * (max - min)).max(0.0)
@@ -122,15 +122,16 @@ fn l1(a: [f32; 2], b: [f32; 2]) -> f32 {
 }
 
 /// Step 4: the greedy clustering and the reassignment to the nearest mean. Returns labels and count.
-fn clusters_by_greedy_scan(pseudo: &[Option<[f32; 2]>]) -> (Vec<Option<usize>>, usize) {
-    let mut labels: Vec<Option<usize>> = vec![None; pseudo.len()];
+fn clusters_by_greedy_scan(pseudo: &[Option<[f32; 2]>]) -> (Vec<Option<u32>>, usize) {
+    // Labels as u32 (8 bytes a pixel with the option, not 16): a 24 Mpx view's are 0.2 GB less.
+    let mut labels: Vec<Option<u32>> = vec![None; pseudo.len()];
     let mut seeds: Vec<[f32; 2]> = Vec::new();
     for i in 0..pseudo.len() {
         let Some(seed) = pseudo[i] else { continue };
         if labels[i].is_some() {
             continue;
         }
-        let k = seeds.len();
+        let k = seeds.len() as u32;
         seeds.push(seed);
         // Every later unlabelled pixel near the seed joins (the remaining part of the scan, in parallel).
         labels[i..]
@@ -151,9 +152,10 @@ fn clusters_by_greedy_scan(pseudo: &[Option<[f32; 2]>]) -> (Vec<Option<usize>>, 
     let mut sums = vec![[0.0f64; 3]; count];
     for (l, c) in labels.iter().zip(pseudo) {
         if let (Some(k), Some(c)) = (l, c) {
-            sums[*k][0] += f64::from(c[0]);
-            sums[*k][1] += f64::from(c[1]);
-            sums[*k][2] += 1.0;
+            let k = *k as usize;
+            sums[k][0] += f64::from(c[0]);
+            sums[k][1] += f64::from(c[1]);
+            sums[k][2] += 1.0;
         }
     }
     let means: Vec<[f32; 2]> = sums
@@ -162,11 +164,11 @@ fn clusters_by_greedy_scan(pseudo: &[Option<[f32; 2]>]) -> (Vec<Option<usize>>, 
         .collect();
     labels.par_iter_mut().zip(pseudo).for_each(|(l, c)| {
         if let Some(c) = c {
-            let mut best = (0, f32::MAX);
+            let mut best = (0u32, f32::MAX);
             for (k, m) in means.iter().enumerate() {
                 let d = l1(*c, *m);
                 if d < best.1 {
-                    best = (k, d);
+                    best = (k as u32, d);
                 }
             }
             *l = Some(best.0);

@@ -36,9 +36,9 @@ fn dist2(a: [f32; 2], b: [f32; 2]) -> f32 {
 }
 
 /// Index of the nearest centre, the lower index on ties.
-fn nearest(c: [f32; 2], centres: &[[f32; 2]; 3]) -> usize {
+fn nearest(c: [f32; 2], centres: &[[f32; 2]; 3]) -> u32 {
     let mut best = (0, dist2(c, centres[0]));
-    for (k, m) in centres.iter().enumerate().skip(1) {
+    for (k, m) in (1u32..).zip(&centres[1..]) {
         let d = dist2(c, *m);
         if d < best.1 {
             best = (k, d);
@@ -48,7 +48,7 @@ fn nearest(c: [f32; 2], centres: &[[f32; 2]; 3]) -> usize {
 }
 
 /// The three seeded clusters with one refinement round; `None` outside the mask.
-fn clusters_by_three_seeds(pseudo: &[Option<[f32; 2]>]) -> Vec<Option<usize>> {
+fn clusters_by_three_seeds(pseudo: &[Option<[f32; 2]>]) -> Vec<Option<u32>> {
     let mut seeds: Option<[[f32; 2]; 3]> = None;
     for c in pseudo.iter().flatten() {
         let s = seeds.get_or_insert([*c; 3]);
@@ -65,7 +65,7 @@ fn clusters_by_three_seeds(pseudo: &[Option<[f32; 2]>]) -> Vec<Option<usize>> {
     let Some(mut centres) = seeds else {
         return vec![None; pseudo.len()];
     };
-    let assign = |centres: &[[f32; 2]; 3]| -> Vec<Option<usize>> {
+    let assign = |centres: &[[f32; 2]; 3]| -> Vec<Option<u32>> {
         pseudo
             .par_iter()
             .map(|c| c.map(|c| nearest(c, centres)))
@@ -75,9 +75,10 @@ fn clusters_by_three_seeds(pseudo: &[Option<[f32; 2]>]) -> Vec<Option<usize>> {
     let mut sums = [[0.0f64; 3]; 3];
     for (l, c) in first.iter().zip(pseudo) {
         if let (Some(k), Some(c)) = (l, c) {
-            sums[*k][0] += f64::from(c[0]);
-            sums[*k][1] += f64::from(c[1]);
-            sums[*k][2] += 1.0;
+            let k = *k as usize;
+            sums[k][0] += f64::from(c[0]);
+            sums[k][1] += f64::from(c[1]);
+            sums[k][2] += 1.0;
         }
     }
     for (centre, s) in centres.iter_mut().zip(&sums) {
