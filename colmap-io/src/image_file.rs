@@ -3,7 +3,9 @@
 //!
 //! The method is linear in radiance, so every image is decoded to linear `f32` RGB on read and encoded back on
 //! write, in the input's own format, bit depth and channel count ([`ImageInfo`] carries them from
-//! [`read_image`] to [`write_image`]). Integer pixels are sRGB-encoded unless the caller says
+//! [`read_image`] to [`write_image`]). A caller that holds many full-resolution images reads them with
+//! [`read_image_stored`] instead: the code values as stored, decoded pixel by pixel through a table
+//! ([`StoredImage`], a quarter of the memory for 8-bit files). Integer pixels are sRGB-encoded unless the caller says
 //! [`Encoding::Linear`] (embedded gamma or ICC profiles are not interpreted); float pixels (EXR, 32-bit TIFF)
 //! are always linear. Grey images become RGB with three equal channels; alpha is dropped on read, and written
 //! back fully opaque.
