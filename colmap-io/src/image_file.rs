@@ -138,6 +138,25 @@ impl StoredImage {
         })
     }
 
+    /// An image of 16-bit RGB code values (`3 × width × height`, interleaved) under `encoding`; `None` when
+    /// the buffer's length does not match the size.
+    pub fn from_codes16(
+        width: u32,
+        height: u32,
+        codes: Vec<u16>,
+        encoding: Encoding,
+    ) -> Option<StoredImage> {
+        (codes.len() == 3 * width as usize * height as usize).then(|| StoredImage {
+            width,
+            height,
+            samples: StoredSamples::Codes16(codes),
+            table: match encoding {
+                Encoding::Srgb => crate::srgb::srgb16_table(),
+                Encoding::Linear => crate::srgb::linear16_table(),
+            },
+        })
+    }
+
     /// The linear RGB value of pixel `p` (`row * width + column`).
     ///
     /// # Panics

@@ -267,25 +267,27 @@ impl SampleColours {
 
     /// The colours of pixels `pixels` of `image`, as codes where the image holds integer codes.
     pub fn from_pixels(image: &ViewImage<'_>, pixels: &[u32]) -> SampleColours {
-        let gather = |p: &u32| 3 * *p as usize;
         if let ViewImage::Stored(i) = image {
             if let Some((codes, table)) = i.codes8() {
-                let c = pixels
-                    .iter()
-                    .map(gather)
-                    .map(|o| [codes[o], codes[o + 1], codes[o + 2]]);
-                return SampleColours::Codes8(c.collect(), table);
+                return SampleColours::Codes8(rgb_codes_at(codes, pixels), table);
             }
             if let Some((codes, table)) = i.codes16() {
-                let c = pixels
-                    .iter()
-                    .map(gather)
-                    .map(|o| [codes[o], codes[o + 1], codes[o + 2]]);
-                return SampleColours::Codes16(c.collect(), table);
+                return SampleColours::Codes16(rgb_codes_at(codes, pixels), table);
             }
         }
         SampleColours::Linear(pixels.iter().map(|&p| image.rgb(p as usize)).collect())
     }
+}
+
+/// The RGB codes of pixels `pixels` of interleaved RGB `codes`.
+fn rgb_codes_at<T: Copy>(codes: &[T], pixels: &[u32]) -> Vec<[T; 3]> {
+    pixels
+        .iter()
+        .map(|&p| {
+            let o = 3 * p as usize;
+            [codes[o], codes[o + 1], codes[o + 2]]
+        })
+        .collect()
 }
 
 /// The three barycentric weights from the stored two (`w0 = 1 − w1 − w2`, in f64).
@@ -614,6 +616,31 @@ mod tests {
         let sub = from_codes.colours.subset(&[0]);
         assert!(matches!(sub, SampleColours::Codes8(ref c, _) if c.len() == 1));
         assert_eq!(sub.get(0), from_floats.rgb(0));
+        // 16-bit codes, linear encoding.
+        let codes: Vec<u16> = image
+            .iter()
+            .map(|&v| (v * 65535.0).round() as u16)
+            .collect();
+        let stored =
+            colmap_io::StoredImage::from_codes16(4, 2, codes, colmap_io::Encoding::Linear).unwrap();
+        let decoded = stored.linear();
+        let from_codes =
+            view_samples_from_raster(&raster, &faces, 4, &stored, None, 0.98, [0.0; 3]).unwrap();
+        let from_floats = view_samples_from_raster(
+            &raster,
+            &faces,
+            4,
+            ImageRef::from(&decoded),
+            None,
+            0.98,
+            [0.0; 3],
+        )
+        .unwrap();
+        assert!(matches!(from_codes.colours, SampleColours::Codes16(..)));
+        assert_eq!(from_codes.pixel, from_floats.pixel);
+        for s in 0..from_codes.len() {
+            assert_eq!(from_codes.rgb(s), from_floats.rgb(s));
+        }
     }
 
     #[test]
