@@ -519,10 +519,14 @@ fn write_view(
                 clean: &clean,
                 specular: &spec,
             };
+            // The page's pictures cost only the page when they fail (it then makes them from the files).
             let assets = out.root().join(crate::report::REPORT_ASSETS);
-            std::fs::create_dir_all(&assets)
-                .with_context(|| format!("creating {}", assets.display()))?;
-            crate::report::write_view_thumbnails(&assets, index, &thumbs)?;
+            let made = std::fs::create_dir_all(&assets)
+                .with_context(|| format!("creating {}", assets.display()))
+                .and_then(|()| crate::report::write_view_thumbnails(&assets, index, &thumbs));
+            if let Err(e) = made {
+                tracing::warn!("{name}: the report page's thumbnails were not written: {e:#}");
+            }
             drop(clean);
             let diffuse = rgb_image(w, h, diffuse);
             write_exr(
