@@ -586,61 +586,46 @@ mod tests {
     #[test]
     fn samples_of_a_stored_image_keep_its_codes() {
         let (raster, faces, image) = tiny();
-        let codes: Vec<u8> = image
+        // The samples of `stored` and of its decoded floats: same pixels, same colours.
+        let both = |stored: &colmap_io::StoredImage| {
+            let decoded = stored.linear();
+            let sample = |img: ViewImage<'_>| {
+                view_samples_from_raster(&raster, &faces, 4, img, None, 0.98, [0.0; 3]).unwrap()
+            };
+            let (codes, floats) = (
+                sample(stored.into()),
+                sample(ImageRef::from(&decoded).into()),
+            );
+            assert!(matches!(floats.colours, SampleColours::Linear(..)));
+            assert_eq!(codes.pixel, floats.pixel);
+            assert!(!codes.is_empty());
+            for s in 0..codes.len() {
+                assert_eq!(codes.rgb(s), floats.rgb(s));
+            }
+            (codes, floats)
+        };
+        let srgb8: Vec<u8> = image
             .iter()
             .map(|&v| colmap_io::srgb::srgb8_from_linear(v))
             .collect();
         let stored =
-            colmap_io::StoredImage::from_codes8(4, 2, codes, colmap_io::Encoding::Srgb).unwrap();
-        let decoded = stored.linear();
-        let from_codes =
-            view_samples_from_raster(&raster, &faces, 4, &stored, None, 0.98, [0.0; 3]).unwrap();
-        let from_floats = view_samples_from_raster(
-            &raster,
-            &faces,
-            4,
-            ImageRef::from(&decoded),
-            None,
-            0.98,
-            [0.0; 3],
-        )
-        .unwrap();
-        assert!(matches!(from_codes.colours, SampleColours::Codes8(..)));
-        assert!(matches!(from_floats.colours, SampleColours::Linear(..)));
-        assert_eq!(from_codes.pixel, from_floats.pixel);
-        assert!(!from_codes.is_empty());
-        for s in 0..from_codes.len() {
-            assert_eq!(from_codes.rgb(s), from_floats.rgb(s));
-        }
+            colmap_io::StoredImage::from_codes8(4, 2, srgb8, colmap_io::Encoding::Srgb).unwrap();
+        let (codes, floats) = both(&stored);
+        assert!(matches!(codes.colours, SampleColours::Codes8(..)));
         // The subset keeps the form.
-        let sub = from_codes.colours.subset(&[0]);
+        let sub = codes.colours.subset(&[0]);
         assert!(matches!(sub, SampleColours::Codes8(ref c, _) if c.len() == 1));
-        assert_eq!(sub.get(0), from_floats.rgb(0));
+        assert_eq!(sub.get(0), floats.rgb(0));
         // 16-bit codes, linear encoding.
-        let codes: Vec<u16> = image
+        let linear16: Vec<u16> = image
             .iter()
             .map(|&v| (v * 65535.0).round() as u16)
             .collect();
         let stored =
-            colmap_io::StoredImage::from_codes16(4, 2, codes, colmap_io::Encoding::Linear).unwrap();
-        let decoded = stored.linear();
-        let from_codes =
-            view_samples_from_raster(&raster, &faces, 4, &stored, None, 0.98, [0.0; 3]).unwrap();
-        let from_floats = view_samples_from_raster(
-            &raster,
-            &faces,
-            4,
-            ImageRef::from(&decoded),
-            None,
-            0.98,
-            [0.0; 3],
-        )
-        .unwrap();
-        assert!(matches!(from_codes.colours, SampleColours::Codes16(..)));
-        assert_eq!(from_codes.pixel, from_floats.pixel);
-        for s in 0..from_codes.len() {
-            assert_eq!(from_codes.rgb(s), from_floats.rgb(s));
-        }
+            colmap_io::StoredImage::from_codes16(4, 2, linear16, colmap_io::Encoding::Linear)
+                .unwrap();
+        let (codes, _) = both(&stored);
+        assert!(matches!(codes.colours, SampleColours::Codes16(..)));
     }
 
     #[test]

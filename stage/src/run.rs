@@ -491,9 +491,8 @@ fn rgb_image(width: u32, height: u32, data: Vec<f32>) -> RgbImage {
 
 /// Writes view `name`'s images into the partial output: the highlight-free image under `images_rel` as the input
 /// was stored (`info`), and under `hlr/` the specular image and the linear EXR of the specular and the
-/// diffuse (two at a time). Takes the view's images by value (they move into the files' buffers) and returns
-/// what stays of it.
-/// Writes view `index`'s images (`input` is its decoded input, for the report page's thumbnails).
+/// diffuse (two at a time), and the report page's thumbnails of view `index` (`input` is its image as
+/// stored). Takes the view's images by value (they move into the files' buffers) and returns what stays of it.
 fn write_view(
     out: &AtomicOutput,
     images_rel: &str,
