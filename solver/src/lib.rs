@@ -17,6 +17,8 @@ pub mod energy;
 pub mod error;
 /// The unit icosphere the tests and benchmarks render.
 pub mod icosphere;
+/// A view's image the pipeline may release once sampled and have read again for the outputs.
+pub mod image_slot;
 /// Small dense solves (Cholesky) and the leading eigenvector of a 3×3 matrix, for the fast optimiser.
 pub mod linalg;
 /// Evaluation metrics: per-view RMSE and SSIM (Wang et al. 2004, as scikit-image), SD/RSD across views.

@@ -93,14 +93,14 @@ pub fn mirror_intensity_for_view(
 }
 
 /// `R_j(attr)(x)` of eq. (11) for a per-vertex RGB attribute at sample `s`.
-pub fn render3(view: &ViewSamples, s: usize, attr: &[[f64; 3]]) -> [f64; 3] {
+pub fn render3<T: Copy + Into<f64>>(view: &ViewSamples, s: usize, attr: &[[T; 3]]) -> [f64; 3] {
     let ids = view.vertex_ids(s);
     let w = view.weights(s);
     let mut out = [0.0; 3];
     for t in 0..3 {
         let a = attr[ids[t] as usize];
         for c in 0..3 {
-            out[c] += w[t] * a[c];
+            out[c] += w[t] * a[c].into();
         }
     }
     out
@@ -115,13 +115,13 @@ pub fn render1(view: &ViewSamples, s: usize, attr: &[f64]) -> f64 {
 
 /// `Σ_t w_t attr_{v_t}` for a triangle given by its vertex ids and the weights of its vertices 1 and 2 (the
 /// saturated samples' layout).
-pub fn render3_at(ids: [u32; 3], bary: [f32; 2], attr: &[[f64; 3]]) -> [f64; 3] {
+pub fn render3_at<T: Copy + Into<f64>>(ids: [u32; 3], bary: [f32; 2], attr: &[[T; 3]]) -> [f64; 3] {
     let w = weights_from_bary(bary);
     let mut out = [0.0; 3];
     for t in 0..3 {
         let a = attr[ids[t] as usize];
         for c in 0..3 {
-            out[c] += w[t] * a[c];
+            out[c] += w[t] * a[c].into();
         }
     }
     out

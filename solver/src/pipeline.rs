@@ -23,6 +23,7 @@ use crate::adam::{minimise, project_chroma, AdamSettings, StageReport, StopRule}
 use crate::block_descent::{minimise_mirror, FastSettings};
 use crate::energy::{diffuse_radiance, EnergyTerms, Params, Problem, Weights};
 use crate::error::SolverError;
+use crate::image_slot::ViewSource;
 use crate::model::{
     mirror_intensity_for_view, render3_at, shading_from_basis, specular_scalar_from_mirror, widen,
     ReflectionModel,
@@ -49,6 +50,20 @@ const CHROMA_FRACTION: f64 = 0.01;
 /// holding its problem beside the fine one costs memory (12 × 3000×2000: +0.5 GB for no measurable gain).
 const SIDE_BY_SIDE_SAMPLES: usize = 4_000_000;
 
+/// The default of [`Settings::release_between_samplings`]: a second decode costs 2-4 s at 12 × 24 Mpixel on
+/// 2 cores, against 0.9 GB less at stage 1's peak. Below it (the paper size is 4 M pixels, 12 views of
+/// 600×800 are 6 M) the images stay: the memory is small and the decode would be a few percent of the run.
+pub const RELEASE_BETWEEN_SAMPLINGS: u64 = 50_000_000;
+
+/// Pixels of every view's image together.
+fn input_pixels(input: &SceneInput<'_>) -> u64 {
+    input
+        .views
+        .iter()
+        .map(|v| u64::from(v.image.width()) * u64::from(v.image.height()))
+        .sum()
+}
+
 /// Robust solves: the first with C from cross-view differences, the next with C re-estimated from the
 /// residuals of the clearest specular pixels (0.6° from the truth instead of 2.7° on the synthetic heads).
 const CHROMA_PASSES: usize = 2;
@@ -62,8 +77,9 @@ pub struct ViewInput<'a> {
     pub camera: &'a Camera,
     /// COLMAP's `cam_from_world` (world-to-camera) pose.
     pub cam_from_world: Rigid3,
-    /// The image (linear floats, or the file's codes as stored).
-    pub image: ViewImage<'a>,
+    /// The image (linear floats, or the file's codes as stored), lent or in a slot the pipeline releases
+    /// between the last sampling and the view's outputs ([`crate::image_slot`]).
+    pub image: ViewSource<'a>,
     /// Optional per-pixel flags of pixels known to be saturated (e.g. from the integer code values), in
     /// addition to the linear threshold of [`Settings::saturation`].
     pub saturated: Option<&'a [bool]>,
@@ -100,7 +116,8 @@ pub enum Variant {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DiffuseResolution {
-    /// Subdivide until one vertex covers about one pixel of the finest view (at most 4 levels).
+    /// Subdivide until one vertex covers about one pixel of the finest view (at most 4 levels and
+    /// [`MAX_FINE_VERTICES`] vertices).
     #[default]
     Auto,
     /// This many midpoint-subdivision levels (0: the input mesh).
@@ -184,6 +201,10 @@ pub struct Settings {
     pub sphere_directions: usize,
     /// Rasterizer options.
     pub raster: RasterOptions,
+    /// Above this many image pixels over all views, the robust variant lets the images it holds in slots
+    /// ([`crate::image_slot`]) go between stage 1's sampling and the subdivided mesh's, which reads them
+    /// again (see [`RELEASE_BETWEEN_SAMPLINGS`]).
+    pub release_between_samplings: u64,
 }
 
 impl Default for Settings {
@@ -207,6 +228,7 @@ impl Default for Settings {
             adam: AdamSettings::default(),
             sphere_directions: 4096,
             raster: RasterOptions::default(),
+            release_between_samplings: RELEASE_BETWEEN_SAMPLINGS,
         }
     }
 }
@@ -430,6 +452,13 @@ pub fn separate_into(
         settings.model == ReflectionModel::Dichromatic && settings.variant == Variant::Robust;
     let optimizer = settings.optimizer.resolved(robust);
     let mut problem = problem_from_input(input, settings)?;
+    if robust && input_pixels(input) > settings.release_between_samplings {
+        // Stage 1 reads only the samples, and the subdivided mesh's sampling reads the images again: a
+        // large capture's images need not be resident beside stage 1's problem and moments (its peak).
+        for view in &input.views {
+            view.image.release();
+        }
+    }
     let vertex_count = problem.vertex_count();
     // The robust variant's subdivision level comes from the coverage of every pixel, before stage 1's
     // subset is taken.
@@ -518,9 +547,7 @@ pub fn separate_into(
             )?
             .ok_or(SolverError::NotSeen)?,
         };
-        return Ok(separation_from_robust(
-            input, settings, &normals, params, stages, second, on_view,
-        ));
+        return separation_from_robust(input, settings, &normals, params, stages, second, on_view);
     }
     if run_mirror {
         tracing::info!(
@@ -563,9 +590,7 @@ pub fn separate_into(
             on_iteration,
         )?
         .ok_or(SolverError::NotSeen)?;
-        return Ok(separation_from_robust(
-            input, settings, &normals, params, stages, stage, on_view,
-        ));
+        return separation_from_robust(input, settings, &normals, params, stages, stage, on_view);
     }
 
     // The mirror specular per vertex and view, rendered into the views (stage 2's initial g, or the
@@ -614,7 +639,7 @@ pub fn separate_into(
         mirror_g
     };
 
-    let views = outputs(&problem, input, &params, &g, on_view);
+    let views = outputs(&problem, input, &params, &g, on_view)?;
     Ok(Separation {
         light: params.light,
         chroma: params.chroma,
@@ -625,8 +650,29 @@ pub fn separate_into(
     })
 }
 
+/// The most vertices `--diffuse-resolution auto` gives the subdivided mesh (2^24, 16.8 M): a memory bound,
+/// not a quality one. The robust stage holds about 60 bytes a fine vertex at its peak (the chromaticity's
+/// per-vertex extremes beside the positions and normals), so the bound keeps that under 1 GB whatever the
+/// capture. Where it binds: 12 views of 6000×4000 on a 500k-vertex mesh, whose finest view asks for 3 levels
+/// (32 M vertices, 0.55 covered pixels a vertex); level 2 (8 M, 2.2 pixels a vertex) scores the same on
+/// that synthetic capture (RMSE×100 1.357 against 1.352, SSIM 0.9335 both; BENCHMARKS.md). Every capture
+/// of EVALUATION.md and 12 × 3000×2000 stay far below it. `--diffuse-resolution N` asks for a level outright.
+pub const MAX_FINE_VERTICES: u64 = 1 << 24;
+
+/// The most levels up to `levels` that keep a mesh of `coarse_vertices` vertices under `max_vertices` once
+/// subdivided (each level multiplies the vertices by about four: one new vertex per edge).
+pub fn levels_within(levels: u32, coarse_vertices: u64, max_vertices: u64) -> u32 {
+    let mut levels = levels;
+    while levels > 0 && coarse_vertices.saturating_mul(1u64 << (2 * levels.min(31))) > max_vertices
+    {
+        levels -= 1;
+    }
+    levels
+}
+
 /// The subdivision level of the robust variant: as asked, or for `auto` enough levels that a vertex covers
-/// about one pixel of the view where the input mesh's vertices cover the most pixels.
+/// about one pixel of the view where the input mesh's vertices cover the most pixels, within
+/// [`MAX_FINE_VERTICES`].
 fn robust_levels(coarse: &Problem, resolution: DiffuseResolution) -> u32 {
     match resolution {
         DiffuseResolution::Levels(n) => n,
@@ -643,7 +689,11 @@ fn robust_levels(coarse: &Problem, resolution: DiffuseResolution) -> u32 {
                     }
                 })
                 .fold(0.0, f64::max);
-            levels_for_pixels_per_vertex(finest, MAX_LEVELS)
+            levels_within(
+                levels_for_pixels_per_vertex(finest, MAX_LEVELS),
+                coarse.vertex_count() as u64,
+                MAX_FINE_VERTICES,
+            )
         }
     }
 }
@@ -693,17 +743,21 @@ fn robust_stage(
     fallback: Option<[f64; 3]>,
     on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
 ) -> Result<Option<RobustStage>, SolverError> {
-    let fine_mesh = subdivided(input.vertices, input.faces, Some(normals), None, levels)
+    let mut fine_mesh = subdivided(input.vertices, input.faces, Some(normals), None, levels)
         .map_err(SolverError::Mesh)?;
     let t_fine = std::time::Instant::now();
-    let fine_normals = fine_mesh.normals.clone().unwrap_or_default();
+    // The problem takes the fine positions and normals over (at 24 Mpixel each is hundreds of MB); the
+    // faces go once every view is sampled.
+    let fine_normals = fine_mesh.normals.take().unwrap_or_default();
+    let fine_vertices = std::mem::take(&mut fine_mesh.vertices);
     let mut fine = problem_from_mesh(
         input,
-        &fine_mesh.vertices,
+        fine_vertices,
         &fine_mesh.faces,
         fine_normals,
         Some((input.vertices, input.faces, levels)),
         settings,
+        true,
     )?;
     drop(fine_mesh);
     tracing::debug!(
@@ -777,7 +831,7 @@ fn separation_from_robust(
     mut stages: Vec<StageReport>,
     stage: RobustStage,
     on_view: &mut ViewSink<'_>,
-) -> Separation<ViewCounts> {
+) -> Result<Separation<ViewCounts>, SolverError> {
     let RobustStage {
         mut fine,
         mut result,
@@ -794,7 +848,7 @@ fn separation_from_robust(
             [0, 1, 2].map(|k| {
                 let den = s * chroma[k];
                 if den > 1e-6 {
-                    d[k] / den
+                    f64::from(d[k]) / den
                 } else {
                     0.0
                 }
@@ -813,10 +867,11 @@ fn separation_from_robust(
         .zip(std::mem::take(&mut result.g))
         .enumerate()
     {
+        let image = held_image(j, view_in)?;
         let made = {
             let (view, g) = (&view, &g[..]);
             let fused = (weight > 0.0)
-                .then(|| ratio_specular_from_image(view, view_in.image, chroma))
+                .then(|| ratio_specular_from_image(view, image.view(), chroma))
                 .and_then(|r| match r {
                     Ok(ratio) => Some(fused_specular(view, g, &ratio, weight)),
                     Err(e) => {
@@ -826,14 +881,18 @@ fn separation_from_robust(
                 });
             view_output(
                 view,
-                view_in.image,
+                image.view(),
                 &result.diffuse,
                 chroma,
                 fused.as_deref().unwrap_or(g),
             )
         };
         views.push(made.counts());
-        if on_view(j, chroma, made).is_break() {
+        let done = on_view(j, chroma, made).is_break();
+        // The view is written: its image goes (at full resolution, one view's at a time).
+        drop(image);
+        view_in.image.release();
+        if done {
             break;
         }
     }
@@ -841,14 +900,14 @@ fn separation_from_robust(
         seconds = started.elapsed().as_secs_f64(),
         "robust outputs made"
     );
-    Separation {
+    Ok(Separation {
         light: params.light,
         chroma,
         albedo,
         k: std::mem::take(&mut params.k),
         views,
         stages,
-    }
+    })
 }
 
 fn log_stage(report: &StageReport) {
@@ -905,7 +964,15 @@ fn problem_from_input(input: &SceneInput<'_>, settings: &Settings) -> Result<Pro
         )));
     }
     let normals = unit_normals(input.vertices, input.faces, input.normals);
-    problem_from_mesh(input, input.vertices, input.faces, normals, None, settings)
+    problem_from_mesh(
+        input,
+        input.vertices.to_vec(),
+        input.faces,
+        normals,
+        None,
+        settings,
+        false,
+    )
 }
 
 /// A mesh's vertices and faces and how many times it was subdivided into the one a problem is built on.
@@ -917,14 +984,15 @@ type CoarseMesh<'a> = (&'a [[f32; 3]], &'a [[u32; 3]], u32);
 /// ([`raster_of_subdivided`]), the same raster for a fraction of the work.
 fn problem_from_mesh(
     input: &SceneInput<'_>,
-    vertices: &[[f32; 3]],
+    vertices: Vec<[f32; 3]>,
     faces: &[[u32; 3]],
     normals: Vec<[f32; 3]>,
     coarse: Option<CoarseMesh<'_>>,
     settings: &Settings,
+    release: bool,
 ) -> Result<Problem, SolverError> {
     let vertex_count = vertices.len();
-    let (raster_vertices, raster_faces, levels) = coarse.unwrap_or((vertices, faces, 0));
+    let (raster_vertices, raster_faces, levels) = coarse.unwrap_or((&vertices, faces, 0));
     let mut views = Vec::with_capacity(input.views.len());
     for (j, view) in input.views.iter().enumerate() {
         let pose = view.cam_from_world;
@@ -942,11 +1010,12 @@ fn problem_from_mesh(
             name: view.name.to_string(),
             cause,
         })?;
+        let image = held_image(j, view)?;
         let samples = view_samples_from_raster(
             &raster,
             faces,
             vertex_count,
-            view.image,
+            image.view(),
             view.saturated,
             settings.saturation,
             pose.inverse().translation,
@@ -956,6 +1025,12 @@ fn problem_from_mesh(
             name: view.name.to_string(),
             message,
         })?;
+        drop(image);
+        if release {
+            // The last sampling of the view: its samples hold the covered pixels' colours until the
+            // outputs read the image again.
+            view.image.release();
+        }
         tracing::debug!(
             view = view.name,
             covered = samples.covered,
@@ -975,7 +1050,7 @@ fn problem_from_mesh(
         });
     }
     Ok(Problem::new(
-        vertices.to_vec(),
+        vertices,
         normals,
         views,
         settings.sphere_directions,
@@ -1099,27 +1174,40 @@ fn outputs(
     params: &Params,
     g: &[Vec<f32>],
     on_view: &mut ViewSink<'_>,
-) -> Vec<ViewCounts> {
+) -> Result<Vec<ViewCounts>, SolverError> {
     let (_, diffuse) = diffuse_radiance(problem, params);
     let chroma = project_chroma(params.chroma);
     let mut views = Vec::with_capacity(problem.views.len());
     for (j, ((view, view_in), g)) in problem.views.iter().zip(&input.views).zip(g).enumerate() {
-        let made = view_output(view, view_in.image, &diffuse, chroma, g);
+        let image = held_image(j, view_in)?;
+        let made = view_output(view, image.view(), &diffuse, chroma, g);
         views.push(made.counts());
         // The separation's own chromaticity (the result's `chroma`), as the specular image always took.
         if on_view(j, params.chroma, made).is_break() {
             break;
         }
     }
-    views
+    Ok(views)
+}
+
+/// View `j`'s image, held while its outputs are made (read again where its slot was released).
+fn held_image<'a>(
+    j: usize,
+    view: &ViewInput<'a>,
+) -> Result<crate::image_slot::HeldImage<'a>, SolverError> {
+    view.image.hold().map_err(|message| SolverError::View {
+        view: j,
+        name: view.name.to_string(),
+        message,
+    })
 }
 
 /// One view's images, written row by row in parallel (samples are in pixel order, so each row's samples
 /// are a contiguous range found by bisection).
-fn view_output(
+fn view_output<T: Copy + Into<f64> + Sync>(
     view: &ViewSamples,
     image: ViewImage<'_>,
-    diffuse: &[[f64; 3]],
+    diffuse: &[[T; 3]],
     chroma: [f64; 3],
     g: &[f32],
 ) -> ViewSeparation {
@@ -1350,6 +1438,43 @@ mod tests {
             assert_eq!(a.highlight_free, b.highlight_free);
             assert_eq!(a.specular, b.specular);
             assert!(a.usable > 0);
+        }
+
+        // In slots, every image is let go once the subdivided mesh is sampled and read again (once) for
+        // its view's outputs: the same separation, and no image held at the end.
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        let reads = std::sync::Arc::new(AtomicUsize::new(0));
+        let slots: Vec<crate::image_slot::ImageSlot> = stored
+            .iter()
+            .map(|s| {
+                let (copy, reads) = (s.clone(), std::sync::Arc::clone(&reads));
+                crate::image_slot::ImageSlot::new(s.clone(), move || {
+                    reads.fetch_add(1, Ordering::SeqCst);
+                    Ok(copy.clone())
+                })
+            })
+            .collect();
+        let mut input = scene.input();
+        for (view, s) in input.views.iter_mut().zip(&slots) {
+            view.image = s.into();
+        }
+        let slotted = separate(&input, &settings).unwrap();
+        assert_eq!(reads.load(Ordering::SeqCst), slots.len());
+        assert!(slots.iter().all(|s| !s.is_held()));
+        // A large capture's images also go between stage 1's sampling and the fine mesh's: read three times.
+        let large = Settings {
+            release_between_samplings: 0,
+            ..settings
+        };
+        let twice = separate(&input, &large).unwrap();
+        assert_eq!(reads.load(Ordering::SeqCst), 4 * slots.len());
+        assert!(slots.iter().all(|s| !s.is_held()));
+        for sep in [&slotted, &twice] {
+            assert_eq!(sep.chroma, codes.chroma);
+            for (a, b) in sep.views.iter().zip(&codes.views) {
+                assert_eq!(a.highlight_free, b.highlight_free);
+                assert_eq!(a.specular, b.specular);
+            }
         }
     }
 
@@ -1781,7 +1906,7 @@ mod tests {
         assert!(err.to_string().contains("view1.png"));
 
         let mut input = scene.input();
-        let ViewImage::Linear(whole) = input.views[0].image else {
+        let ViewSource::Image(ViewImage::Linear(whole)) = input.views[0].image else {
             unreachable!("the test scene's images are linear floats")
         };
         input.views[0].image = ImageRef {
@@ -1850,6 +1975,29 @@ mod tests {
                 SolverError::Settings(_)
             ));
         }
+    }
+
+    #[test]
+    fn auto_resolution_stays_within_the_vertex_bound() {
+        // 500k vertices: 3 levels would make 32 M, 2 make 8 M.
+        assert_eq!(levels_within(3, 500_000, MAX_FINE_VERTICES), 2);
+        assert_eq!(levels_within(2, 500_000, MAX_FINE_VERTICES), 2);
+        assert_eq!(levels_within(4, 16_000, MAX_FINE_VERTICES), 4);
+        assert_eq!(levels_within(3, 1 << 40, MAX_FINE_VERTICES), 0);
+        assert_eq!(levels_within(0, u64::MAX, 1), 0);
+        // A small scene keeps the level its finest view asks for; an explicit level is taken as asked.
+        let problem = crate::test_scene::problem_with_random_images(1, 1, 1, 64);
+        let ppv = problem.views[0].covered as f64
+            / problem.views[0]
+                .seen
+                .iter()
+                .map(|w| w.count_ones() as f64)
+                .sum::<f64>();
+        assert_eq!(
+            robust_levels(&problem, DiffuseResolution::Auto),
+            levels_for_pixels_per_vertex(ppv, MAX_LEVELS)
+        );
+        assert_eq!(robust_levels(&problem, DiffuseResolution::Levels(3)), 3);
     }
 
     #[test]

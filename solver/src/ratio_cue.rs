@@ -18,7 +18,7 @@
 
 use rayon::prelude::*;
 
-use crate::baseline::{Baseline, BaselineError};
+use crate::baseline::{shen2013_grey_specular_under, BaselineError};
 use crate::robust::blurred_over_samples;
 use crate::samples::{ViewImage, ViewSamples};
 
@@ -32,15 +32,13 @@ pub fn ratio_specular_from_image(
     image: ViewImage<'_>,
     chroma: [f64; 3],
 ) -> Result<Vec<f32>, BaselineError> {
-    let linear = image.linear().into_owned();
-    let (_, specular, _) =
-        Baseline::Shen2013.separate_owned(linear, image.width(), image.height(), Some(chroma))?;
+    let (grey, scale) = shen2013_grey_specular_under(image, chroma)?;
     Ok(view
         .pixel
         .par_iter()
         .map(|&p| {
-            let s = &specular[3 * p as usize..3 * p as usize + 3];
-            let along: f64 = (0..3).map(|k| f64::from(s[k]) * chroma[k]).sum();
+            let v = grey[p as usize];
+            let along: f64 = (0..3).map(|k| f64::from(v * scale[k]) * chroma[k]).sum();
             along.max(0.0) as f32
         })
         .collect())
@@ -63,9 +61,9 @@ pub const SUPPORT_FULL: f64 = 0.05;
 /// in others, so its support is found even where every view holds part of it.
 pub fn fused_specular(view: &ViewSamples, cross: &[f32], ratio: &[f32], weight: f64) -> Vec<f32> {
     let w = weight.clamp(0.0, 1.0);
-    let support: Vec<f64> = cross
+    let support: Vec<f32> = cross
         .iter()
-        .map(|&g| f64::from(u8::from(g > 0.0)))
+        .map(|&g| f32::from(u8::from(g > 0.0)))
         .collect();
     let near = blurred_over_samples(view, support, SUPPORT_SIGMA);
     cross
@@ -73,7 +71,7 @@ pub fn fused_specular(view: &ViewSamples, cross: &[f32], ratio: &[f32], weight: 
         .zip(ratio)
         .zip(near)
         .map(|((&c, &r), n)| {
-            let wx = (w * (n / SUPPORT_FULL).min(1.0)) as f32;
+            let wx = (w * (f64::from(n) / SUPPORT_FULL).min(1.0)) as f32;
             (1.0 - wx) * c + wx * r
         })
         .collect()

@@ -48,6 +48,30 @@ pub fn sum_over_chunks<const K: usize>(
     total
 }
 
+/// A per-vertex total that chunk sums (always `f64`) are added into: `f64` where the totals feed further
+/// sums, `f32` where the array is one of the run's largest (the robust stage's sums over tens of millions
+/// of fine vertices: half the memory, and a vertex's total of a few dozen observations keeps 7 digits).
+pub trait VertexSum: Copy + Send + Sync {
+    /// Adds a chunk's partial sum.
+    fn add_partial(&mut self, b: &[f64; 4]);
+}
+
+impl VertexSum for [f64; 4] {
+    #[inline]
+    fn add_partial(&mut self, b: &[f64; 4]) {
+        add_into(self, b);
+    }
+}
+
+impl VertexSum for [f32; 4] {
+    #[inline]
+    fn add_partial(&mut self, b: &[f64; 4]) {
+        for (x, y) in self.iter_mut().zip(b) {
+            *x = (f64::from(*x) + y) as f32;
+        }
+    }
+}
+
 /// One chunk's partial per-vertex buffer and its slice of the per-sample output.
 type ChunkBuffers<'a> = (&'a mut [[f64; 4]], Option<&'a mut [f32]>);
 
@@ -58,11 +82,11 @@ type ChunkBuffers<'a> = (&'a mut [[f64; 4]], Option<&'a mut [f32]>);
 /// into `per_sample` (the chunk's slice of the caller's `per_sample` buffer, when given) and returns a
 /// result that `fold` receives in chunk order. The `local` buffers are added into `acc` (indexed by global
 /// vertex id, not cleared here) in chunk order. `scratch` is reused between calls and grows once.
-pub fn scatter_to_vertices<R, F>(
+pub fn scatter_to_vertices<R, F, A: VertexSum>(
     view: &ViewSamples,
     scratch: &mut Vec<[f64; 4]>,
     mut per_sample: Option<&mut [f32]>,
-    acc: &mut [[f64; 4]],
+    acc: &mut [A],
     f: F,
     mut fold: impl FnMut(R),
 ) where
@@ -121,11 +145,11 @@ pub fn scatter_to_vertices<R, F>(
 }
 
 /// Adds the chunk buffers of `chunks` (concatenated in `buffer`) into `acc`, in chunk order for every vertex.
-fn merge_batch(
+fn merge_batch<A: VertexSum>(
     view: &ViewSamples,
     chunks: Range<usize>,
     buffer: &[[f64; 4]],
-    acc: &mut [[f64; 4]],
+    acc: &mut [A],
 ) {
     let base = view.chunk_start[chunks.start];
     acc.par_chunks_mut(MERGE_BLOCK)
@@ -139,10 +163,7 @@ fn merge_batch(
                 let i0 = ids.partition_point(|&v| v < lo);
                 let i1 = i0 + ids[i0..].partition_point(|&v| v < hi);
                 for i in i0..i1 {
-                    add_into(
-                        &mut block[(ids[i] - lo) as usize],
-                        &buffer[start - base + i],
-                    );
+                    block[(ids[i] - lo) as usize].add_partial(&buffer[start - base + i]);
                 }
             }
         });
@@ -225,6 +246,30 @@ mod tests {
         for v in 0..101 {
             for q in [0, 3] {
                 assert!((acc[v][q] - expect[v][q]).abs() < 1e-9 * expect[v][q].abs().max(1.0));
+            }
+        }
+        // Into f32 totals (the robust stage's sums): the same sums to f32's precision.
+        let mut narrow = vec![[0.0f32; 4]; 101];
+        scatter_to_vertices(
+            &view,
+            &mut scratch,
+            None,
+            &mut narrow,
+            |c, local, _| {
+                for s in view.chunk_range(c) {
+                    let w = view.weights(s);
+                    for (&l, wt) in view.corner[s].iter().zip(w) {
+                        local[l as usize][0] += wt * view.rgb(s)[0] as f64;
+                        local[l as usize][3] += wt;
+                    }
+                }
+            },
+            |()| {},
+        );
+        for v in 0..101 {
+            for q in [0, 3] {
+                let got = f64::from(narrow[v][q]);
+                assert!((got - expect[v][q]).abs() < 1e-5 * expect[v][q].abs().max(1.0));
             }
         }
     }

@@ -28,7 +28,7 @@ use rayon::prelude::*;
 use crate::energy::{EnergyTerms, Problem};
 use crate::model::render3;
 use crate::model::widen;
-use crate::reduce::scatter_to_vertices;
+use crate::reduce::{scatter_to_vertices, VertexSum};
 use crate::samples::{view_direction, ViewSamples};
 
 /// The least cosine between a vertex's normal and its direction to the camera for a view to enter the
@@ -70,8 +70,9 @@ impl Default for RobustSettings {
 /// What [`robust_separation`] found.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobustResult {
-    /// Diffuse radiance per (fine) vertex, RGB.
-    pub diffuse: Vec<[f64; 3]>,
+    /// Diffuse radiance per (fine) vertex, RGB (f32: at 24 Mpixel the fine mesh has tens of millions of
+    /// vertices, and the outputs are 8- or 16-bit).
+    pub diffuse: Vec<[f32; 3]>,
     /// Specular intensity per sample of every view.
     pub g: Vec<Vec<f32>>,
     /// The objective before every round and at the end: `data` the mean Huber residual, `nn` the L1 prior
@@ -108,8 +109,8 @@ fn huber_loss(len: f64, delta: f64) -> f64 {
 fn vertex_means(
     problem: &Problem,
     value: impl Fn(usize, &ViewSamples, usize) -> ([f64; 3], f64) + Sync,
-) -> Vec<[f64; 4]> {
-    let mut acc = vec![[0.0f64; 4]; problem.vertex_count()];
+) -> Vec<[f32; 4]> {
+    let mut acc = vec![[0.0f32; 4]; problem.vertex_count()];
     let mut scratch = Vec::new();
     for (j, view) in problem.views.iter().enumerate() {
         add_view_to_vertices(view, &mut scratch, &mut acc, |s| value(j, view, s));
@@ -121,7 +122,7 @@ fn vertex_means(
 fn add_view_to_vertices(
     view: &ViewSamples,
     scratch: &mut Vec<[f64; 4]>,
-    acc: &mut [[f64; 4]],
+    acc: &mut [impl VertexSum],
     value: impl Fn(usize) -> ([f64; 3], f64) + Sync,
 ) {
     scatter_to_vertices(
@@ -149,13 +150,15 @@ fn add_view_to_vertices(
 
 /// `out[v]` = the mean of vertex `v`'s sums (`fallback` where its weight is nothing), in place: the diffuse of
 /// a round replaces the previous one without a second copy of the fine mesh's diffuse.
-fn normalise_into(sum: &[[f64; 4]], fallback: [f64; 3], out: &mut [[f64; 3]]) {
+fn normalise_into(sum: &[[f32; 4]], fallback: [f64; 3], out: &mut [[f32; 3]]) {
     out.par_iter_mut().zip(sum).for_each(|(o, a)| {
-        *o = if a[3] > 1e-9 {
+        let a = a.map(f64::from);
+        let mean = if a[3] > 1e-9 {
             [a[0] / a[3], a[1] / a[3], a[2] / a[3]]
         } else {
             fallback
-        }
+        };
+        *o = mean.map(|x| x as f32);
     });
 }
 
@@ -170,7 +173,8 @@ pub fn chroma_from_cross_view(problem: &Problem, fraction: f64) -> Option<[f64; 
     let lum = |m: &[f32; 3]| f64::from(m[0]) + f64::from(m[1]) + f64::from(m[2]);
     let mut lo = vec![[f32::INFINITY; 3]; n];
     let mut hi = vec![[f32::NEG_INFINITY; 3]; n];
-    let mut acc = vec![[0.0f64; 4]; n];
+    // Each view's sums, f32 (16 bytes a vertex instead of 32; the chunks sum in f64).
+    let mut acc = vec![[0.0f32; 4]; n];
     let mut scratch = Vec::new();
     for view in &problem.views {
         // `acc` is zero here: the scatter writes only the view's seen vertices, and the update below
@@ -215,7 +219,7 @@ pub fn chroma_from_cross_view(problem: &Problem, fraction: f64) -> Option<[f64; 
                     let n = widen(normals[v]);
                     let facing = o[0] * n[0] + o[1] * n[1] + o[2] * n[2];
                     if a[3] >= 0.5 && facing >= MIN_FACING {
-                        let m = [0, 1, 2].map(|k| (a[k] / a[3]) as f32);
+                        let m = [0, 1, 2].map(|k| a[k] / a[3]);
                         let bright = lum(&m);
                         if bright < lum(l) {
                             *l = m;
@@ -257,17 +261,17 @@ pub fn chroma_from_cross_view(problem: &Problem, fraction: f64) -> Option<[f64; 
 
 /// The taps of a Gaussian of standard deviation `sigma`, unnormalised, radius `⌈3σ⌉` (index `radius` is the
 /// centre).
-fn gaussian_taps(sigma: f64) -> (usize, Vec<f64>) {
+fn gaussian_taps(sigma: f64) -> (usize, Vec<f32>) {
     let radius = (3.0 * sigma).ceil() as usize;
     let taps = (0..=2 * radius)
-        .map(|i| (-0.5 * ((i as f64 - radius as f64) / sigma).powi(2)).exp())
+        .map(|i| (-0.5 * ((i as f64 - radius as f64) / sigma).powi(2)).exp() as f32)
         .collect();
     (radius, taps)
 }
 
 /// One row of the horizontal pass: `out[x] = Σ_k taps[k] src[x + k − radius]` over the taps inside the row
 /// (added in tap order, so the sum is the same as tap by tap with the outside ones skipped).
-fn blur_row(src: &[f64], out: &mut [f64], taps: &[f64], radius: usize) {
+fn blur_row(src: &[f32], out: &mut [f32], taps: &[f32], radius: usize) {
     let last = src.len() - 1;
     for (x, o) in out.iter_mut().enumerate() {
         let lo = x.saturating_sub(radius);
@@ -281,7 +285,7 @@ fn blur_row(src: &[f64], out: &mut [f64], taps: &[f64], radius: usize) {
 
 /// The vertical pass: each output row is the taps' weighted sum of the source rows around it, row by row
 /// (contiguous, so it vectorises; same tap order as [`blur_row`]).
-fn blur_columns(src: &[f64], dst: &mut [f64], width: usize, taps: &[f64], radius: usize) {
+fn blur_columns(src: &[f32], dst: &mut [f32], width: usize, taps: &[f32], radius: usize) {
     let height = src.len() / width;
     dst.par_chunks_mut(width).enumerate().for_each(|(y, out)| {
         out.fill(0.0);
@@ -295,14 +299,15 @@ fn blur_columns(src: &[f64], dst: &mut [f64], width: usize, taps: &[f64], radius
 }
 
 /// A normalised Gaussian blur of `value` over the pixels where `weight > 0` (separable, radius 3σ; taps
-/// outside the image are left out).
+/// outside the image are left out). In f32: the values are radiances of 8- or 16-bit images, and the
+/// buffers are image-sized.
 fn masked_blur(
     width: usize,
     height: usize,
-    value: &mut [f64],
-    weight: &mut [f64],
+    value: &mut [f32],
+    weight: &mut [f32],
     sigma: f64,
-    tmp: &mut Vec<f64>,
+    tmp: &mut Vec<f32>,
 ) {
     if sigma <= 0.0 || width == 0 || height == 0 {
         return;
@@ -321,7 +326,7 @@ fn masked_blur(
 /// A Gaussian blur (standard deviation `sigma` pixels) of one value per sample of `view` over the view's
 /// image, normalised by the blurred coverage so that pixels without a sample neither add nor dilute
 /// (`sigma ≤ 0`: the values unchanged).
-pub(crate) fn blurred_over_samples(view: &ViewSamples, values: Vec<f64>, sigma: f64) -> Vec<f64> {
+pub(crate) fn blurred_over_samples(view: &ViewSamples, values: Vec<f32>, sigma: f64) -> Vec<f32> {
     if sigma <= 0.0 || view.is_empty() {
         return values;
     }
@@ -334,18 +339,18 @@ pub(crate) fn blurred_over_samples(view: &ViewSamples, values: Vec<f64>, sigma: 
 /// full resolution, allocating them afresh costs a page fault per 4 KiB each time).
 #[derive(Debug, Default)]
 pub(crate) struct BlurBuffers {
-    value: Vec<f64>,
-    weight: Vec<f64>,
-    tmp: Vec<f64>,
+    value: Vec<f32>,
+    weight: Vec<f32>,
+    tmp: Vec<f32>,
 }
 
 /// [`blurred_over_samples`] of `values` into `out`, with its image-sized buffers in `buffers`.
 pub(crate) fn blur_over_samples_into(
     view: &ViewSamples,
-    values: &[f64],
+    values: &[f32],
     sigma: f64,
     buffers: &mut BlurBuffers,
-    out: &mut Vec<f64>,
+    out: &mut Vec<f32>,
 ) {
     if sigma <= 0.0 || view.is_empty() {
         out.clear();
@@ -383,26 +388,30 @@ pub(crate) fn blur_over_samples_into(
 }
 
 /// One view's half of a round at a per-vertex diffuse, in buffers kept from view to view and round to
-/// round: each sample's `g` and Huber weight, and the view's share of the objective.
+/// round: each sample's `g` and Huber weight. f32 throughout: they are per-sample arrays of the largest
+/// view (tens of millions at 24 Mpixel), the values are radiances of 8- or 16-bit images, and the sums
+/// taken from them are f64.
 #[derive(Debug, Default)]
 struct RoundBuffers {
     /// The residual `I − D` per sample.
-    residual: Vec<[f64; 3]>,
+    residual: Vec<[f32; 3]>,
     /// The residual along `C` per sample.
-    along: Vec<f64>,
+    along: Vec<f32>,
     /// `g` per sample: the residual along `C`, smoothed within the view, through the garrote of `μ`.
-    g: Vec<f64>,
+    g: Vec<f32>,
     /// The Huber weight of each sample's residual `I − D − g C` (for the next diffuse).
-    weight: Vec<f64>,
-    /// The Huber loss of each sample's residual.
-    loss: Vec<f64>,
+    weight: Vec<f32>,
     blur: BlurBuffers,
 }
+
+/// Samples per chunk of the view's sums of the loss and of `g`: fixed, so that they are added in the
+/// same order whatever the number of threads.
+const SHARE_CHUNK: usize = 1 << 14;
 
 /// One pass of the alternation over every view at a diffuse (see `robust_separation`).
 struct Pass {
     /// Per vertex, the Huber-weighted sums of `I − g C` and of the weights (empty when not asked for).
-    sums: Vec<[f64; 4]>,
+    sums: Vec<[f32; 4]>,
     /// Sum over all samples of the Huber loss.
     loss: f64,
     /// Sum over all samples of `g`.
@@ -421,7 +430,7 @@ struct ViewShare {
 /// and gives `g`, the weights and the loss (the diffuse update then needs no rendering: it averages `I − g C`).
 fn view_round(
     view: &ViewSamples,
-    diffuse: &[[f64; 3]],
+    diffuse: &[[f32; 3]],
     chroma: [f64; 3],
     settings: &RobustSettings,
     buf: &mut RoundBuffers,
@@ -432,13 +441,13 @@ fn view_round(
         .map(|s| {
             let i = view.rgb(s).map(f64::from);
             let dd = render3(view, s, diffuse);
-            [0, 1, 2].map(|k| i[k] - dd[k])
+            [0, 1, 2].map(|k| (i[k] - dd[k]) as f32)
         })
         .collect_into_vec(&mut buf.residual);
     buf.residual
         .par_iter()
         .with_min_len(4096)
-        .map(|r| (0..3).map(|k| r[k] * chroma[k]).sum())
+        .map(|r| (0..3).map(|k| f64::from(r[k]) * chroma[k]).sum::<f64>() as f32)
         .collect_into_vec(&mut buf.along);
     blur_over_samples_into(
         view,
@@ -450,24 +459,38 @@ fn view_round(
     // The non-negative garrote of the L1 prior's support: zero below μ like the soft threshold, but
     // `a − μ²/a` above it, so a clear highlight is removed whole instead of being shrunk by μ everywhere.
     let mu = settings.prior;
-    for a in &mut buf.g {
-        *a = if *a > mu { *a - mu * mu / *a } else { 0.0 };
-    }
+    buf.g.par_iter_mut().with_min_len(4096).for_each(|a| {
+        let x = f64::from(*a);
+        *a = if x > mu {
+            (x - mu * mu / x) as f32
+        } else {
+            0.0
+        };
+    });
     let delta = settings.huber;
-    buf.residual
-        .par_iter()
-        .zip(&buf.g)
-        .with_min_len(4096)
-        .map(|(r, &gs)| {
-            let e = [0, 1, 2].map(|k| r[k] - gs * chroma[k]);
-            let len = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
-            (huber_weight(len, delta), huber_loss(len, delta))
+    buf.weight.resize(view.len(), 0.0);
+    let shares: Vec<[f64; 2]> = buf
+        .weight
+        .par_chunks_mut(SHARE_CHUNK)
+        .zip(buf.residual.par_chunks(SHARE_CHUNK))
+        .zip(buf.g.par_chunks(SHARE_CHUNK))
+        .map(|((weight, residual), g)| {
+            let mut share = [0.0f64; 2];
+            for ((w, r), &gs) in weight.iter_mut().zip(residual).zip(g) {
+                let gs = f64::from(gs);
+                let e = [0, 1, 2].map(|k| f64::from(r[k]) - gs * chroma[k]);
+                let len = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+                *w = huber_weight(len, delta) as f32;
+                share[0] += huber_loss(len, delta);
+                share[1] += gs;
+            }
+            share
         })
-        .unzip_into_vecs(&mut buf.weight, &mut buf.loss);
-    ViewShare {
-        loss: buf.loss.iter().sum(),
-        g_sum: buf.g.iter().sum(),
-    }
+        .collect();
+    let (loss, g_sum) = shares
+        .iter()
+        .fold((0.0, 0.0), |(l, g), s| (l + s[0], g + s[1]));
+    ViewShare { loss, g_sum }
 }
 
 /// The light's chromaticity re-estimated from a separation: the normalised sum of the residuals `I − D` of
@@ -476,7 +499,7 @@ fn view_round(
 /// noise does not bias the direction towards the surface's colour. `None` when no sample is specular.
 pub fn chroma_from_residuals(
     problem: &Problem,
-    diffuse: &[[f64; 3]],
+    diffuse: &[[f32; 3]],
     g: &[Vec<f32>],
     fraction: f64,
 ) -> Option<[f64; 3]> {
@@ -508,7 +531,7 @@ pub fn robust_separation(
     problem: &Problem,
     chroma: [f64; 3],
     settings: &RobustSettings,
-    start: Option<Vec<[f64; 3]>>,
+    start: Option<Vec<[f32; 3]>>,
     on_round: &mut dyn FnMut(usize, &EnergyTerms),
 ) -> RobustResult {
     let mu = settings.prior;
@@ -519,7 +542,7 @@ pub fn robust_separation(
         let all = vertex_means(problem, |_, v, s| (v.rgb(s).map(f64::from), 1.0));
         let s = all.iter().fold([0.0f64; 4], |mut a, b| {
             for k in 0..4 {
-                a[k] += b[k];
+                a[k] += f64::from(b[k]);
             }
             a
         });
@@ -543,10 +566,10 @@ pub fn robust_separation(
     // `sums` is the previous pass's buffer, reused (zeroed) so that two never live at once.
     let mut buf = RoundBuffers::default();
     let mut pass_at =
-        |diffuse: &[[f64; 3]], mut sums: Vec<[f64; 4]>, next: bool, keep_g: bool| -> Pass {
+        |diffuse: &[[f32; 3]], mut sums: Vec<[f32; 4]>, next: bool, keep_g: bool| -> Pass {
             sums.clear();
             if next {
-                sums.resize(problem.vertex_count(), [0.0f64; 4]);
+                sums.resize(problem.vertex_count(), [0.0f32; 4]);
             } else {
                 sums.shrink_to_fit();
             }
@@ -565,11 +588,15 @@ pub fn robust_separation(
                     let (g, weight) = (&buf.g, &buf.weight);
                     add_view_to_vertices(view, &mut scratch, &mut pass.sums, |s| {
                         let i = view.rgb(s).map(f64::from);
-                        ([0, 1, 2].map(|k| i[k] - g[s] * chroma[k]), weight[s])
+                        let gs = f64::from(g[s]);
+                        (
+                            [0, 1, 2].map(|k| i[k] - gs * chroma[k]),
+                            f64::from(weight[s]),
+                        )
                     });
                 }
                 if keep_g {
-                    pass.g.push(buf.g.iter().map(|&x| x as f32).collect());
+                    pass.g.push(buf.g.clone());
                 }
             }
             pass
@@ -625,8 +652,10 @@ mod tests {
     #[test]
     fn the_separable_blur_is_the_two_dimensional_gaussian() {
         let (w, h, sigma) = (13usize, 9usize, 1.3);
-        let value: Vec<f64> = (0..w * h).map(|i| ((i * 37 % 11) as f64) - 4.0).collect();
-        let weight: Vec<f64> = (0..w * h).map(|i| f64::from(i % 3 != 0)).collect();
+        let value: Vec<f32> = (0..w * h).map(|i| ((i * 37 % 11) as f32) - 4.0).collect();
+        let weight: Vec<f32> = (0..w * h)
+            .map(|i| f32::from(u8::from(i % 3 != 0)))
+            .collect();
         let (mut v, mut m) = (value.clone(), weight.clone());
         masked_blur(w, h, &mut v, &mut m, sigma, &mut Vec::new());
         let radius = (3.0 * sigma).ceil() as isize;
@@ -639,18 +668,18 @@ mod tests {
                     for xx in (x - radius).max(0)..=(x + radius).min(w as isize - 1) {
                         let k = g(xx - x) * g(yy - y);
                         let i = (yy * w as isize + xx) as usize;
-                        sv += k * value[i];
-                        sm += k * weight[i];
+                        sv += k * f64::from(value[i]);
+                        sm += k * f64::from(weight[i]);
                     }
                 }
                 let i = (y * w as isize + x) as usize;
                 assert!(
-                    (v[i] - sv).abs() < 1e-9,
+                    (f64::from(v[i]) - sv).abs() < 1e-5,
                     "value at ({x}, {y}): {} vs {sv}",
                     v[i]
                 );
                 assert!(
-                    (m[i] - sm).abs() < 1e-9,
+                    (f64::from(m[i]) - sm).abs() < 1e-5,
                     "weight at ({x}, {y}): {} vs {sm}",
                     m[i]
                 );
@@ -661,8 +690,8 @@ mod tests {
         let mut ones = vec![1.0; 5];
         masked_blur(5, 1, &mut row, &mut ones, 1.0, &mut Vec::new());
         let g1 = |d: isize| gauss(d, 1.0);
-        assert!((row[2] - 1.0).abs() < 1e-12 && (row[1] - g1(1)).abs() < 1e-12);
-        assert!((ones[0] - (1.0 + g1(1) + g1(2) + g1(3))).abs() < 1e-12);
+        assert!((row[2] - 1.0).abs() < 1e-6 && (f64::from(row[1]) - g1(1)).abs() < 1e-6);
+        assert!((f64::from(ones[0]) - (1.0 + g1(1) + g1(2) + g1(3))).abs() < 1e-6);
     }
 
     #[test]

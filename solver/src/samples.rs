@@ -354,9 +354,12 @@ pub fn view_samples_from_raster<'a>(
         return Err(format!("{vertex_count} vertices exceed the u32 ids"));
     }
 
-    let mut pixel = Vec::new();
-    let mut bary = Vec::new();
-    let mut ids: Vec<[u32; 3]> = Vec::new();
+    // Sized once from the covered count: at 24 Mpixel, growing by doubling would copy each array a dozen
+    // times and leave the freed copies with the allocator at the run's peak.
+    let hits = raster.tri.par_iter().filter(|&&t| t != NO_HIT).count();
+    let mut pixel = Vec::with_capacity(hits);
+    let mut bary = Vec::with_capacity(hits);
+    let mut ids: Vec<[u32; 3]> = Vec::with_capacity(hits);
     let mut saturated = SaturatedSamples::default();
     let mut covered = 0usize;
     for (p, &tri) in raster.tri.iter().enumerate() {

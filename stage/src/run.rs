@@ -15,6 +15,7 @@ use colmap_io::{
     read_image_stored, read_ply, read_reconstruction, write_exr, write_image, write_ply, Encoding,
     ImageInfo, Layout, Mesh, Reconstruction, RgbImage, StoredImage, Workspace,
 };
+use hlr_solver::image_slot::ImageSlot;
 use hlr_solver::model::ReflectionModel;
 use hlr_solver::pipeline::{
     separate_into, SceneInput, Separation, Settings, ViewCounts, ViewInput, ViewSeparation,
@@ -34,8 +35,10 @@ use crate::single_image::{self, LightChroma};
 struct LoadedView {
     /// Index into the reconstruction's images.
     image_index: usize,
-    /// The image as the file stores it (8-bit codes take a quarter of linear floats' memory).
-    image: StoredImage,
+    /// The image as the file stores it (8-bit codes take a quarter of linear floats' memory), in a slot the
+    /// separation lets go of once the view is sampled and reads again from the file for its outputs: at full
+    /// resolution the twelve images would otherwise stay resident through the longest phase.
+    image: ImageSlot,
     /// How the file was stored, to write the output the same way.
     info: ImageInfo,
 }
@@ -91,13 +94,16 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     };
 
     let t_read = Instant::now();
-    let mut views = load_views(&ws, &rec, encoding, quiet)?;
+    let views = load_views(&ws, &rec, encoding, quiet)?;
     let read_s = t_read.elapsed().as_secs_f64();
 
     // The single-image methods work on linear floats: decoded for them only (the multi-view method reads the
     // stored codes, and decodes one view at a time where it needs floats).
     let linear: Vec<RgbImage> = if method.is_some() {
-        views.iter().map(|v| v.image.linear()).collect()
+        views
+            .iter()
+            .map(|v| Ok(v.image.get().map_err(anyhow::Error::msg)?.linear()))
+            .collect::<Result<_>>()?
     } else {
         Vec::new()
     };
@@ -130,7 +136,8 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             .into_par_iter()
             .enumerate()
             .map(|(j, vs)| {
-                let view = (j, view_name(j), &views[j].image);
+                let input = views[j].image.get().map_err(anyhow::Error::msg)?;
+                let view = (j, view_name(j), &*input);
                 write_view(&out, images_rel, view, &views[j].info, vs, chroma)
             })
             .collect::<Result<Vec<_>>>()?;
@@ -149,13 +156,22 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             let mut failed = None;
             let sep = multiview(mesh, &mut |j, chroma, mut vs| {
                 let t = Instant::now();
-                let done = off
-                    .map_or(Ok(()), |m| {
-                        let linear = views[j].image.linear();
-                        single_image::fill_off_mesh(&mut vs, m, &ImageRef::from(&linear), chroma)
-                    })
-                    .and_then(|()| {
-                        let view = (j, view_name(j), &views[j].image);
+                // The separation holds the view's image until this returns: no second read.
+                let done = views[j]
+                    .image
+                    .get()
+                    .map_err(anyhow::Error::msg)
+                    .and_then(|input| {
+                        if let Some(m) = off {
+                            let linear = input.linear();
+                            single_image::fill_off_mesh(
+                                &mut vs,
+                                m,
+                                &ImageRef::from(&linear),
+                                chroma,
+                            )?;
+                        }
+                        let view = (j, view_name(j), &*input);
                         write_view(&out, images_rel, view, &views[j].info, vs, chroma)
                     });
                 views_write_s += t.elapsed().as_secs_f64();
@@ -196,8 +212,8 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     // gigabytes the page would otherwise add to.
     drop(images);
     drop(linear);
-    for v in &mut views {
-        v.image = RgbImage::new(0, 0).into();
+    for v in &views {
+        v.image.release();
     }
     let total_s = t_start.elapsed().as_secs_f64();
     let report = report_json(
@@ -423,10 +439,16 @@ fn load_views(
                 );
             }
             let (image, info) = read_image_stored(&path, encoding)?;
+            let reread = path.clone();
+            let image = ImageSlot::new(image, move || {
+                read_image_stored(&reread, encoding)
+                    .map(|(image, _)| image)
+                    .map_err(|e| format!("reading the image again: {e}"))
+            });
             let cam = rec
                 .camera(im.camera_id)
                 .with_context(|| format!("image {} refers to camera {}, which the model lacks", im.name, im.camera_id))?;
-            colmap_io::check_dimensions(&path, (image.width, image.height), cam.width, cam.height)?;
+            colmap_io::check_dimensions(&path, (image.width(), image.height()), cam.width, cam.height)?;
             bar.inc(1);
             Ok(LoadedView { image_index: i, image, info })
         })

@@ -213,6 +213,56 @@ pub(crate) fn clean_pixels(image: ImageRef<'_>) -> Vec<[f32; 3]> {
 /// Pixels per parallel work item of the per-pixel passes.
 pub(crate) const PIXEL_CHUNK: usize = 16_384;
 
+/// A cleaned pixel's grey specular `v` as the parts take it: clamped to `[0, min channel]` (0 when not finite).
+#[inline]
+pub(crate) fn grey_clamped(p: [f32; 3], v: f32) -> f32 {
+    let min = p[0].min(p[1]).min(p[2]);
+    if v.is_finite() {
+        v.clamp(0.0, min)
+    } else {
+        0.0
+    }
+}
+
+/// Shen 2013's specular of `image` under the light `illuminant`, as one grey value per pixel and the balance
+/// scale `3·Γ` it divided by: the specular part [`Baseline::separate_owned`] returns for Shen 2013 is
+/// `v · scale[c]` in channel `c`, bit for bit. The multi-view ratio cue needs only that, and this way a
+/// 24 Mpixel view costs one buffer of pixels instead of the decoded image, its cleaned copy and two parts.
+pub(crate) fn shen2013_grey_specular_under(
+    image: crate::samples::ViewImage<'_>,
+    illuminant: [f64; 3],
+) -> Result<(Vec<f32>, [f32; 3]), BaselineError> {
+    use rayon::prelude::*;
+    let (width, height) = (image.width(), image.height());
+    if width == 0 || height == 0 {
+        return Err(BaselineError::Empty { width, height });
+    }
+    let pixels = width as usize * height as usize;
+    if !image.is_whole() {
+        let got = match image {
+            crate::samples::ViewImage::Linear(i) => i.data.len(),
+            crate::samples::ViewImage::Stored(_) => 3 * pixels,
+        };
+        return Err(BaselineError::SizeMismatch {
+            width,
+            height,
+            expected: 3 * pixels,
+            got,
+        });
+    }
+    let gamma = chroma::chromaticity_of_illuminant(illuminant)?;
+    let scale = gamma.map(|g| (3.0 * g) as f32);
+    let balanced: Vec<[f32; 3]> = (0..pixels)
+        .into_par_iter()
+        .with_min_len(PIXEL_CHUNK)
+        .map(|p| {
+            let v = image.rgb(p);
+            [0, 1, 2].map(|c| clean(v[c] / scale[c]))
+        })
+        .collect();
+    Ok((shen2013::shen2013_grey_specular(balanced), scale))
+}
+
 /// Builds the two parts from the image and a grey specular value per pixel (`specular_of(index, cleaned
 /// pixel)`), clamped to `[0, min channel]` so the diffuse part stays non-negative and the parts add up to
 /// the cleaned input.
@@ -237,13 +287,7 @@ pub(crate) fn separated_from_grey_specular(
                 .enumerate()
             {
                 let p = [clean(p[0]), clean(p[1]), clean(p[2])];
-                let min = p[0].min(p[1]).min(p[2]);
-                let v = specular_of(start + i, p);
-                let v = if v.is_finite() {
-                    v.clamp(0.0, min)
-                } else {
-                    0.0
-                };
+                let v = grey_clamped(p, specular_of(start + i, p));
                 for c in 0..3 {
                     dp[c] = p[c] - v;
                     sp[c] = v;
@@ -299,6 +343,79 @@ pub(crate) mod tests {
             .zip(b)
             .map(|(x, y)| (x - y).abs())
             .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn the_grey_specular_is_shen2013s_specular_part_bit_for_bit() {
+        // Two patches (two clusters) with coloured blobs under a warm light, one pixel negative and one
+        // not finite (cleaned to 0), as linear floats and as 8-bit codes.
+        let (w, h) = (48usize, 20usize);
+        let light = [1.2f32, 1.0, 0.7];
+        let (mut image, _) = patch_with_blob(w, h, [0.6, 0.35, 0.25], (12.0, 9.0, 6.0, 0.5), light);
+        let (other, _) = patch_with_blob(w, h, [0.2, 0.3, 0.5], (36.0, 11.0, 5.0, 0.4), light);
+        for y in 0..h {
+            for x in w / 2..w {
+                for c in 0..3 {
+                    image[3 * (y * w + x) + c] = other[3 * (y * w + x) + c];
+                }
+            }
+        }
+        image[7] = -0.2;
+        image[40] = f32::NAN;
+        let illuminant = light.map(f64::from);
+        let codes: Vec<u8> = image
+            .iter()
+            .map(|&v| colmap_io::srgb::srgb8_from_linear(if v.is_finite() { v } else { 0.0 }))
+            .collect();
+        let stored = colmap_io::StoredImage::from_codes8(
+            w as u32,
+            h as u32,
+            codes,
+            colmap_io::Encoding::Srgb,
+        )
+        .unwrap();
+        let decoded = stored.linear().data;
+        let lent = ImageRef {
+            width: w as u32,
+            height: h as u32,
+            data: &image,
+        };
+        for (view, floats) in [
+            (crate::samples::ViewImage::Linear(lent), &image),
+            (crate::samples::ViewImage::Stored(&stored), &decoded),
+        ] {
+            let (grey, scale) = shen2013_grey_specular_under(view, illuminant).unwrap();
+            let (_, specular, _) = Baseline::Shen2013
+                .separate(floats, w as u32, h as u32, Some(illuminant))
+                .unwrap();
+            assert_eq!(grey.len(), w * h);
+            assert!(
+                grey.iter().filter(|&&v| v > 0.0).count() > 20,
+                "the blobs are found"
+            );
+            for (p, &v) in grey.iter().enumerate() {
+                for c in 0..3 {
+                    assert_eq!(
+                        (v * scale[c]).to_bits(),
+                        specular[3 * p + c].to_bits(),
+                        "pixel {p}"
+                    );
+                }
+            }
+        }
+        let short = ImageRef {
+            width: 4,
+            height: 4,
+            data: &image[..30],
+        };
+        assert!(matches!(
+            shen2013_grey_specular_under(short.into(), illuminant),
+            Err(BaselineError::SizeMismatch {
+                expected: 48,
+                got: 30,
+                ..
+            })
+        ));
     }
 
     #[test]

@@ -31,7 +31,9 @@ use rayon::prelude::*;
 
 use crate::samples::ImageRef;
 
-use super::{check_image, clean_pixels, separated_from_grey_specular, BaselineError, Separated};
+use super::{
+    check_image, clean_pixels, grey_clamped, separated_from_grey_specular, BaselineError, Separated,
+};
 
 /// L1 distance that closes a cluster in the greedy pass (the author's `th_chroma`).
 pub const SHEN_CHROMA_THRESHOLD: f32 = 0.3;
@@ -54,7 +56,11 @@ impl RatioInputs {
     /// Steps 1-3 of the module documentation.
     pub fn new(image: ImageRef<'_>) -> Result<RatioInputs, BaselineError> {
         check_image(image)?;
-        let pixels = clean_pixels(image);
+        Ok(RatioInputs::from_clean_pixels(clean_pixels(image)))
+    }
+
+    /// Steps 1-3 on pixels already through [`super::clean`] (taken over: no copy).
+    pub fn from_clean_pixels(pixels: Vec<[f32; 3]>) -> RatioInputs {
         let mean_min = (pixels
             .par_iter()
             .map(|p| f64::from(p[0].min(p[1]).min(p[2])))
@@ -73,16 +79,36 @@ impl RatioInputs {
                 Some([c[0].min(c[1]).min(c[2]), c[0].max(c[1]).max(c[2])])
             })
             .collect();
-        Ok(RatioInputs {
+        RatioInputs {
             pixels,
             mean_min,
             pseudo,
-        })
+        }
     }
 
     /// Steps 5-6: the median ratio per cluster (`labels[i]` in `0..clusters`, `None` outside the mask) and
     /// the separation.
     pub fn separate(&self, labels: &[Option<u32>], clusters: usize) -> Separated {
+        let ratio = self.cluster_ratios(labels, clusters);
+        separated_from_grey_specular(self.pixels.as_flattened(), |i, p| {
+            grey_of_ratio(p, labels[i].and_then(|k| ratio[k as usize]))
+        })
+    }
+
+    /// Steps 5-6 without the two parts: each pixel's grey specular (clamped as
+    /// [`separated_from_grey_specular`] clamps it), one value a pixel instead of two RGB images.
+    pub fn grey_specular(&self, labels: &[Option<u32>], clusters: usize) -> Vec<f32> {
+        let ratio = self.cluster_ratios(labels, clusters);
+        self.pixels
+            .par_iter()
+            .zip(labels)
+            .with_min_len(super::PIXEL_CHUNK)
+            .map(|(&p, l)| grey_clamped(p, grey_of_ratio(p, l.and_then(|k| ratio[k as usize]))))
+            .collect()
+    }
+
+    /// Step 5: the median intensity ratio of each cluster's pixels with `I_range > ū` (`None`: no sample).
+    fn cluster_ratios(&self, labels: &[Option<u32>], clusters: usize) -> Vec<Option<f32>> {
         let mut samples: Vec<Vec<f32>> = vec![Vec::new(); clusters];
         for (p, l) in self.pixels.iter().zip(labels) {
             if let Some(k) = l.map(|k| k as usize) {
@@ -93,7 +119,7 @@ impl RatioInputs {
                 }
             }
         }
-        let ratio: Vec<Option<f32>> = samples
+        samples
             .into_iter()
             .map(|mut r| {
                 if r.is_empty() {
@@ -103,16 +129,18 @@ impl RatioInputs {
                 let (_, v, _) = r.select_nth_unstable_by(at, f32::total_cmp);
                 Some(*v)
             })
-            .collect();
-        separated_from_grey_specular(self.pixels.as_flattened(), |i, p| {
-            match labels[i].and_then(|k| ratio[k as usize]) {
-                Some(q) => {
-                    let (min, max) = (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]));
-                    (max - q * (max - min)).max(0.0)
-                }
-                None => 0.0,
-            }
-        })
+            .collect()
+    }
+}
+
+/// Step 6 for one pixel: `s = max(I_max − Q·I_range, 0)` under its cluster's ratio `Q` (0 without one).
+fn grey_of_ratio(p: [f32; 3], ratio: Option<f32>) -> f32 {
+    match ratio {
+        Some(q) => {
+            let (min, max) = (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]));
+            (max - q * (max - min)).max(0.0)
+        }
+        None => 0.0,
     }
 }
 
@@ -182,6 +210,16 @@ pub fn shen2013(image: ImageRef<'_>) -> Result<Separated, BaselineError> {
     let inputs = RatioInputs::new(image)?;
     let (labels, count) = clusters_by_greedy_scan(&inputs.pseudo);
     Ok(inputs.separate(&labels, count))
+}
+
+/// [`shen2013`]'s grey specular per pixel of white-balanced pixels already through [`super::clean`]: the
+/// specular part it would return is this value in every channel. The pseudo-chromaticities go once the
+/// clusters are found, so a 24 Mpixel view costs the pixels, the labels and the result.
+pub(crate) fn shen2013_grey_specular(pixels: Vec<[f32; 3]>) -> Vec<f32> {
+    let mut inputs = RatioInputs::from_clean_pixels(pixels);
+    let (labels, count) = clusters_by_greedy_scan(&inputs.pseudo);
+    inputs.pseudo = Vec::new();
+    inputs.grey_specular(&labels, count)
 }
 
 #[cfg(test)]
