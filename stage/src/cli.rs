@@ -246,7 +246,8 @@ pub struct RunArgs {
     #[arg(long, value_name = "N", default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=16))]
     pub stage1_grid: u32,
     /// Robust variant: `auto` subdivides the mesh until a vertex covers about one pixel of the finest
-    /// view; N subdivides N times (0 keeps the input mesh; each level multiplies the vertices by 4).
+    /// view, within 2^24 fine vertices (a memory bound); N subdivides N times (0 keeps the input mesh; each
+    /// level multiplies the vertices by 4).
     #[arg(long, default_value = "auto", value_parser = parse_diffuse_resolution)]
     pub diffuse_resolution: DiffuseResolutionArg,
     /// Robust variant: weight μ of the L1 prior on the specular (linear units along the unit light colour).
