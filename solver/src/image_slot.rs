@@ -4,9 +4,10 @@
 //! mesh's, and to make the view's outputs. Between the second and the third (the chromaticity, the robust
 //! rounds: most of a run, and at full resolution its peak of memory) the samples hold the colours of every
 //! covered pixel, and the image is not needed: 12 views of 24 Mpixel are 0.9 GB of 8-bit codes that would
-//! otherwise stay resident. An [`ImageSlot`] holds the stored image and the caller's way to read it again (the
-//! solver reads no files), so the pipeline can [`release`](ImageSlot::release) it once the view is sampled and
-//! [`get`](ImageSlot::get) it back, read again, for the outputs.
+//! otherwise stay resident. An [`ImageSlot`](crate::image_slot::ImageSlot) holds the stored image and the
+//! caller's way to read it again (the solver reads no files), so the pipeline can
+//! [`release`](crate::image_slot::ImageSlot::release) it once the view is sampled and
+//! [`get`](crate::image_slot::ImageSlot::get) it back, read again, for the outputs.
 //!
 //! ```
 //! use colmap_io::{Encoding, StoredImage};
