@@ -10,6 +10,7 @@ use colmap_io::image_file::{Encoding, FileFormat, ImageInfo};
 use colmap_io::{write_image, RgbImage, StoredImage};
 use hlr_solver::sh::{self, SH_COUNT};
 use plotters::prelude::*;
+use rayon::prelude::*;
 
 /// Width of a view's thumbnails in pixels (the height keeps the aspect ratio).
 pub const THUMB_WIDTH: u32 = 256;
@@ -44,10 +45,25 @@ pub fn linear_from_stored(
     integer_is_linear: bool,
 ) -> RgbImage {
     let float = info.format == FileFormat::Exr || info.bit_depth == 32;
-    if !(float || integer_is_linear) {
-        for v in &mut img.data {
+    if float || integer_is_linear {
+        return img;
+    }
+    // An 8- or 16-bit file read this way holds `code / full scale` exactly, so the code comes back by
+    // rounding and its light from the decode table (the same `linear_from_srgb` values): a `powf` per value
+    // was a quarter of the report page's time at 24 Mpixel.
+    let table = match info.bit_depth {
+        8 => Some((colmap_io::srgb::srgb8_table(), 255.0f32)),
+        16 => Some((colmap_io::srgb::srgb16_table(), 65535.0f32)),
+        _ => None,
+    };
+    match table {
+        Some((table, full)) => img.data.par_iter_mut().for_each(|v| {
+            let code = (v.clamp(0.0, 1.0) * full).round() as usize;
+            *v = table[code.min(table.len() - 1)];
+        }),
+        None => img.data.par_iter_mut().for_each(|v| {
             *v = colmap_io::srgb::linear_from_srgb(v.clamp(0.0, 1.0));
-        }
+        }),
     }
     img
 }
@@ -399,14 +415,40 @@ mod tests {
             encoding: Encoding::Srgb,
         };
         let mut img = RgbImage::new(1, 1);
-        img.set(0, 0, [0.5, 0.0, 1.0]);
+        img.set(0, 0, [128.0 / 255.0, 0.0, 1.0]);
         let lin = linear_from_stored(img.clone(), &png8, false);
-        assert!((lin.get(0, 0)[0] - colmap_io::srgb::linear_from_srgb(0.5)).abs() < 1e-6);
+        assert_eq!(
+            lin.get(0, 0)[0],
+            colmap_io::srgb::linear_from_srgb(128.0 / 255.0)
+        );
         assert_eq!(lin.get(0, 0)[2], 1.0);
         assert_eq!(
             linear_from_stored(img.clone(), &png8, true).get(0, 0),
-            [0.5, 0.0, 1.0]
+            [128.0 / 255.0, 0.0, 1.0]
         );
+        // Every 8-bit code and every 257th 16-bit code as the file reader gives them (code / full scale):
+        // the light of the sRGB formula, bit for bit.
+        for (depth, full, step) in [(8u8, 255u32, 1usize), (16, 65535, 257)] {
+            let codes: Vec<u32> = (0..=full).step_by(step).collect();
+            let mut all = RgbImage::new(codes.len() as u32, 1);
+            for (x, &c) in codes.iter().enumerate() {
+                let v = c as f32 / full as f32;
+                all.set(x as u32, 0, [v, v, v]);
+            }
+            let info = ImageInfo {
+                bit_depth: depth,
+                ..png8
+            };
+            let lin = linear_from_stored(all, &info, false);
+            for (x, &c) in codes.iter().enumerate() {
+                let want = colmap_io::srgb::linear_from_srgb(c as f32 / full as f32);
+                assert_eq!(
+                    lin.get(x as u32, 0)[1].to_bits(),
+                    want.to_bits(),
+                    "{depth}-bit code {c}"
+                );
+            }
+        }
         let exr = ImageInfo {
             format: FileFormat::Exr,
             bit_depth: 32,
@@ -414,7 +456,7 @@ mod tests {
         };
         assert_eq!(
             linear_from_stored(img, &exr, false).get(0, 0),
-            [0.5, 0.0, 1.0]
+            [128.0 / 255.0, 0.0, 1.0]
         );
     }
 
