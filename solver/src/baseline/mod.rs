@@ -234,22 +234,15 @@ pub(crate) fn shen2013_grey_specular_under(
 ) -> Result<(Vec<f32>, [f32; 3]), BaselineError> {
     use rayon::prelude::*;
     let (width, height) = (image.width(), image.height());
-    if width == 0 || height == 0 {
-        return Err(BaselineError::Empty { width, height });
+    match image {
+        crate::samples::ViewImage::Linear(i) => check_image(i)?,
+        // A stored image always holds its pixels; only its size can be refused.
+        crate::samples::ViewImage::Stored(_) if width == 0 || height == 0 => {
+            return Err(BaselineError::Empty { width, height })
+        }
+        crate::samples::ViewImage::Stored(_) => {}
     }
     let pixels = width as usize * height as usize;
-    if !image.is_whole() {
-        let got = match image {
-            crate::samples::ViewImage::Linear(i) => i.data.len(),
-            crate::samples::ViewImage::Stored(_) => 3 * pixels,
-        };
-        return Err(BaselineError::SizeMismatch {
-            width,
-            height,
-            expected: 3 * pixels,
-            got,
-        });
-    }
     let gamma = chroma::chromaticity_of_illuminant(illuminant)?;
     let scale = gamma.map(|g| (3.0 * g) as f32);
     let balanced: Vec<[f32; 3]> = (0..pixels)
