@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use colmap_io::{read_image, Encoding, RgbImage};
+use colmap_io::{read_image, Encoding, ImageInfo, RgbImage};
 use hlr_solver::metrics::{specular_leak, summary_from_values, view_metrics, Summary};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -135,7 +135,21 @@ fn image_names_in(dir: &Path) -> Result<Vec<String>> {
 
 /// Reads an image as stored: code values over full scale, no transfer curve (EXR as is).
 fn stored_values(path: &Path) -> Result<RgbImage> {
-    Ok(read_image(path, Encoding::Linear)?.0)
+    Ok(stored_image(path)?.0)
+}
+
+/// An image as stored (as [`stored_values`]), with what its file said of it.
+fn stored_image(path: &Path) -> Result<(RgbImage, ImageInfo)> {
+    Ok(read_image(path, Encoding::Linear)?)
+}
+
+/// One view's prediction and ground-truth diffuse as stored, handed to the hook of [`evaluate_with`] once
+/// the view is scored (so that a caller that also pictures them need not decode them again).
+pub struct ScoredImages {
+    /// The predicted image and its file's description.
+    pub pred: (RgbImage, ImageInfo),
+    /// The ground-truth diffuse image and its file's description.
+    pub gt: (RgbImage, ImageInfo),
 }
 
 fn same_size(a: &RgbImage, b: &RgbImage, a_path: &Path, b_path: &Path) -> Result<()> {
@@ -154,7 +168,14 @@ fn same_size(a: &RgbImage, b: &RgbImage, a_path: &Path, b_path: &Path) -> Result
 }
 
 /// The scores of view `name` (its ground truth, prediction and, where given, mask and true specular).
-fn view_score(dirs: &EvalDirs, name: &str) -> Result<ViewScore> {
+///
+/// The view's files are decoded side by side: decoding is one thread per file, and at 24 megapixels the
+/// decoding, not the scoring, is most of the time.
+fn view_score(
+    dirs: &EvalDirs,
+    name: &str,
+    on_view: &(dyn Fn(&str, ScoredImages) + Sync),
+) -> Result<ViewScore> {
     let gt_path = dirs.diffuse.join(name);
     let pred_path = dirs.pred.join(name);
     if !pred_path.is_file() {
@@ -163,15 +184,23 @@ fn view_score(dirs: &EvalDirs, name: &str) -> Result<ViewScore> {
             pred_path.display()
         );
     }
-    let gt = stored_values(&gt_path)?;
-    let pred = stored_values(&pred_path)?;
+    let mask_path = dirs.mask.as_ref().map(|d| d.join(name));
+    let spec_path = dirs
+        .specular
+        .as_ref()
+        .map(|d| d.join(name))
+        .filter(|p| p.is_file());
+    let read_optional = |p: &Option<PathBuf>| p.as_deref().map(stored_values).transpose();
+    let ((gt, pred), (mask, spec)) = rayon::join(
+        || rayon::join(|| stored_image(&gt_path), || stored_image(&pred_path)),
+        || rayon::join(|| read_optional(&mask_path), || read_optional(&spec_path)),
+    );
+    let ((gt, gt_info), (pred, pred_info), mask, spec) = (gt?, pred?, mask?, spec?);
     same_size(&pred, &gt, &pred_path, &gt_path)?;
     let (w, h) = (gt.width as usize, gt.height as usize);
-    let mask = match &dirs.mask {
-        Some(d) => {
-            let p = d.join(name);
-            let m = stored_values(&p)?;
-            same_size(&m, &gt, &p, &gt_path)?;
+    let mask = match (mask, &mask_path) {
+        (Some(m), Some(p)) => {
+            same_size(&m, &gt, p, &gt_path)?;
             Some(
                 m.data
                     .chunks_exact(3)
@@ -179,19 +208,31 @@ fn view_score(dirs: &EvalDirs, name: &str) -> Result<ViewScore> {
                     .collect::<Vec<bool>>(),
             )
         }
-        None => None,
-    };
-    let vm = view_metrics(&pred.data, &gt.data, w, h, mask.as_deref())
-        .with_context(|| format!("scoring {}", pred_path.display()))?;
-    let leak = match &dirs.specular {
-        Some(d) if d.join(name).is_file() => {
-            let p = d.join(name);
-            let s = stored_values(&p)?;
-            same_size(&s, &gt, &p, &gt_path)?;
-            Some(100.0 * specular_leak(&pred.data, &gt.data, &s.data, w, h, mask.as_deref())?)
-        }
         _ => None,
     };
+    if let (Some(s), Some(p)) = (&spec, &spec_path) {
+        same_size(s, &gt, p, &gt_path)?;
+    }
+    let (vm, leak) = rayon::join(
+        || view_metrics(&pred.data, &gt.data, w, h, mask.as_deref()),
+        || {
+            spec.as_ref()
+                .map(|s| specular_leak(&pred.data, &gt.data, &s.data, w, h, mask.as_deref()))
+                .transpose()
+        },
+    );
+    let vm = vm.with_context(|| format!("scoring {}", pred_path.display()))?;
+    let leak = leak
+        .with_context(|| format!("scoring {}", pred_path.display()))?
+        .map(|l| 100.0 * l);
+    drop((mask, spec));
+    on_view(
+        name,
+        ScoredImages {
+            pred: (pred, pred_info),
+            gt: (gt, gt_info),
+        },
+    );
     Ok(ViewScore {
         name: name.to_string(),
         rmse_x100: 100.0 * vm.rmse,
@@ -202,20 +243,29 @@ fn view_score(dirs: &EvalDirs, name: &str) -> Result<ViewScore> {
 
 /// Scores every ground-truth view against the prediction of the same name.
 pub fn evaluate(dirs: &EvalDirs) -> Result<EvalReport> {
+    evaluate_with(dirs, &|_, _| {})
+}
+
+/// [`evaluate`], handing each view's decoded prediction and ground truth to `on_view` after it is scored
+/// (called from several threads at once, once per view, before the report is returned).
+pub fn evaluate_with(
+    dirs: &EvalDirs,
+    on_view: &(dyn Fn(&str, ScoredImages) + Sync),
+) -> Result<EvalReport> {
     let names = image_names_in(&dirs.diffuse)?;
     if names.is_empty() {
         bail!("{}: no ground-truth images found", dirs.diffuse.display());
     }
     // Views are scored side by side in batches of about EVAL_BATCH_PIXELS (each holds three or four float
     // images while it is scored): paper-size views all at once, 24-megapixel views one at a time.
-    let first = view_score(dirs, &names[0])?;
+    let first = view_score(dirs, &names[0], on_view)?;
     let pixels = image_pixels(&dirs.diffuse.join(&names[0])).max(1);
     let batch = (EVAL_BATCH_PIXELS / pixels).clamp(1, names.len());
     let mut views = vec![first];
     for chunk in names[1..].chunks(batch) {
         let scored = chunk
             .par_iter()
-            .map(|name| view_score(dirs, name))
+            .map(|name| view_score(dirs, name, on_view))
             .collect::<Result<Vec<_>>>()?;
         views.extend(scored);
     }
@@ -280,4 +330,66 @@ pub fn table_from_report(r: &EvalReport, dirs: &EvalDirs) -> String {
         "RSD (%)", r.rmse_x100.rsd, r.ssim.rsd
     );
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use colmap_io::{write_image, FileFormat};
+    use std::sync::Mutex;
+
+    /// Writes `img` as an 8-bit linear-coded RGB PNG at `dir/name`.
+    fn put(dir: &Path, name: &str, img: &RgbImage) {
+        std::fs::create_dir_all(dir).unwrap();
+        let info = ImageInfo {
+            format: FileFormat::Png,
+            bit_depth: 8,
+            channels: 3,
+            encoding: Encoding::Linear,
+        };
+        write_image(dir.join(name), img, &info).unwrap();
+    }
+
+    fn pattern(w: u32, h: u32, seed: u32) -> RgbImage {
+        let mut img = RgbImage::new(w, h);
+        for (i, v) in img.data.iter_mut().enumerate() {
+            *v = ((i as u32 * 37 + seed * 11) % 200) as f32 / 255.0;
+        }
+        img
+    }
+
+    #[test]
+    fn the_hook_gets_each_scored_view_once_with_its_decoded_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let (gt_dir, pred_dir) = (dir.path().join("gt"), dir.path().join("pred"));
+        let names = ["a.png", "b.png", "c.png"];
+        for (k, name) in names.iter().enumerate() {
+            put(&gt_dir, name, &pattern(24, 16, k as u32));
+            put(&pred_dir, name, &pattern(24, 16, k as u32 + 1));
+        }
+        let dirs = eval_dirs_from_args(&pred_dir, &gt_dir, None);
+        let seen = Mutex::new(Vec::new());
+        let report = evaluate_with(&dirs, &|name, images| {
+            let (pred, _) = read_image(pred_dir.join(name), Encoding::Linear).unwrap();
+            let (gt, _) = read_image(gt_dir.join(name), Encoding::Linear).unwrap();
+            assert_eq!(images.pred.0.data, pred.data, "{name}: prediction");
+            assert_eq!(images.gt.0.data, gt.data, "{name}: ground truth");
+            assert_eq!(images.gt.1.format, FileFormat::Png);
+            seen.lock().unwrap().push(name.to_string());
+        })
+        .unwrap();
+        let mut seen = seen.into_inner().unwrap();
+        seen.sort();
+        assert_eq!(seen, names);
+        // The hook changes nothing of the scores.
+        let plain = evaluate(&dirs).unwrap();
+        for (a, b) in report.views.iter().zip(&plain.views) {
+            assert_eq!((a.rmse_x100, a.ssim), (b.rmse_x100, b.ssim), "{}", a.name);
+            assert!(
+                a.rmse_x100 > 0.0,
+                "{}: a different prediction scores 0",
+                a.name
+            );
+        }
+    }
 }

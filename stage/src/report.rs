@@ -14,6 +14,7 @@ mod pictures;
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 use anyhow::{bail, Context, Result};
 use colmap_io::image_file::Encoding;
@@ -23,7 +24,7 @@ use rayon::prelude::*;
 use serde_json::Value;
 
 use crate::cli::ReportArgs;
-use crate::eval::{eval_dirs_from_args, evaluate, EvalReport, ViewScore};
+use crate::eval::{eval_dirs_from_args, evaluate_with, EvalReport, ScoredImages, ViewScore};
 use pictures::{Hemisphere, History};
 
 /// The page, relative to the output folder.
@@ -288,8 +289,74 @@ const SLOT_INPUT: &str = "input";
 const SLOT_CLEAN: &str = "highlight-free";
 const SLOT_SPECULAR: &str = "specular";
 
+/// A decoded image as stored, or why it could not be read.
+type Decoded = Result<(colmap_io::RgbImage, colmap_io::ImageInfo)>;
+
+/// The pictures of a view that compare it with its ground truth: the highlight-free thumbnail (unless
+/// `clean_ready`: already in the assets), the ground truth's, and the error map, links and problems.
+#[derive(Debug, Default)]
+struct ComparedPictures {
+    clean: Option<String>,
+    gt: Option<String>,
+    error: Option<String>,
+    problems: Vec<String>,
+}
+
+/// Writes the thumbnail `made` of view `index`'s `slot` into `assets`: its link, or the problem in `problems`.
+fn put_thumbnail(
+    assets: &Path,
+    index: usize,
+    slot: &str,
+    made: Result<colmap_io::RgbImage>,
+    problems: &mut Vec<String>,
+) -> Option<String> {
+    let file = thumbnail_file(index, slot);
+    match made.and_then(|img| pictures::write_png(&assets.join(&file), &img)) {
+        Ok(()) => Some(format!("{ASSETS_LINK}/{file}")),
+        Err(e) => {
+            problems.push(format!("{slot}: {e:#}"));
+            None
+        }
+    }
+}
+
+/// Makes view `index`'s comparison pictures from its decoded prediction and, where it has one, ground truth.
+fn compared_pictures(
+    index: usize,
+    pred: Decoded,
+    gt: Option<Decoded>,
+    assets: &Path,
+    linear_integer: bool,
+    clean_ready: bool,
+) -> ComparedPictures {
+    let mut pics = ComparedPictures::default();
+    let problems = &mut pics.problems;
+    if let Some(gt) = gt {
+        let err = match (&pred, &gt) {
+            (Ok((p, _)), Ok((g, _))) => pictures::error_map_from_pair(p, g)
+                .context("prediction and ground truth differ in size")
+                .map(|map| pictures::thumbnail_from_image(&map, pictures::THUMB_WIDTH)),
+            (Err(e), _) | (_, Err(e)) => Err(anyhow::anyhow!("{e:#}")),
+        };
+        pics.error = put_thumbnail(assets, index, "error", err, problems);
+        let gt_thumb = gt.map(|s| thumb_from(s, false, 1.0));
+        pics.gt = put_thumbnail(assets, index, "gt", gt_thumb, problems);
+    }
+    pics.clean = if clean_ready {
+        Some(format!(
+            "{ASSETS_LINK}/{}",
+            thumbnail_file(index, SLOT_CLEAN)
+        ))
+    } else {
+        let clean = pred.map(|s| thumb_from(s, linear_integer, 1.0));
+        put_thumbnail(assets, index, SLOT_CLEAN, clean, problems)
+    };
+    pics
+}
+
 /// Writes view `index`'s thumbnails into `assets`. With `premade`, thumbnails already in `assets` (written
 /// by `hlr run` from the images in memory) are linked as they are instead of being made from the files.
+/// `compared`: the comparison pictures already made while the view was scored.
 #[allow(clippy::too_many_arguments)]
 fn view_pictures(
     index: usize,
@@ -300,73 +367,54 @@ fn view_pictures(
     gt_diffuse: Option<&Path>,
     assets: &Path,
     premade: bool,
+    compared: Option<ComparedPictures>,
 ) -> ViewPictures {
     let mut pics = ViewPictures::default();
     let ready = |slot: &str| premade && assets.join(thumbnail_file(index, slot)).is_file();
     let link = |slot: &str| Some(format!("{ASSETS_LINK}/{}", thumbnail_file(index, slot)));
-    let put = |slot: &str, made: Result<colmap_io::RgbImage>, problems: &mut Vec<String>| {
-        let file = thumbnail_file(index, slot);
-        match made.and_then(|img| pictures::write_png(&assets.join(&file), &img)) {
-            Ok(()) => Some(format!("{ASSETS_LINK}/{file}")),
-            Err(e) => {
-                problems.push(format!("{slot}: {e:#}"));
-                None
-            }
-        }
-    };
     let mut problems = Vec::new();
     let name = &view.name;
     if ready(SLOT_INPUT) {
         pics.input = link(SLOT_INPUT);
     } else if let Some(dir) = &rec.images_path {
-        pics.input = put(
-            SLOT_INPUT,
-            thumb_of(&dir.join(name), rec.input_is_linear, 1.0),
-            &mut problems,
-        );
+        let input = thumb_of(&dir.join(name), rec.input_is_linear, 1.0);
+        pics.input = put_thumbnail(assets, index, SLOT_INPUT, input, &mut problems);
     } else {
         problems.push("input: report.json records no images_path".into());
     }
     pics.specular = if ready(SLOT_SPECULAR) {
         link(SLOT_SPECULAR)
     } else {
-        put(
-            SLOT_SPECULAR,
-            thumb_of(
-                &root.join("hlr/specular").join(name),
-                rec.input_is_linear,
-                pictures::SPECULAR_DISPLAY_GAIN,
-            ),
-            &mut problems,
-        )
+        let spec = thumb_of(
+            &root.join("hlr/specular").join(name),
+            rec.input_is_linear,
+            pictures::SPECULAR_DISPLAY_GAIN,
+        );
+        put_thumbnail(assets, index, SLOT_SPECULAR, spec, &mut problems)
     };
     let gt_path = gt_diffuse.map(|d| d.join(name)).filter(|p| p.is_file());
     let clean_ready = ready(SLOT_CLEAN);
-    // The prediction is decoded once, for its thumbnail and the error map, and only when either needs it.
-    let pred = (gt_path.is_some() || !clean_ready).then(|| stored(&pred_dir.join(name)));
-    let gt = gt_path.map(|gt_path| {
-        let gt = stored(&gt_path);
-        let err = match (&pred, &gt) {
-            (Some(Ok((p, _))), Ok((g, _))) => pictures::error_map_from_pair(p, g)
-                .context("prediction and ground truth differ in size")
-                .map(|map| pictures::thumbnail_from_image(&map, pictures::THUMB_WIDTH)),
-            (Some(Err(e)), _) | (_, Err(e)) => Err(anyhow::anyhow!("{e:#}")),
-            (None, _) => Err(anyhow::anyhow!("the prediction was not read")),
-        };
-        pics.error = put("error", err, &mut problems);
-        gt
-    });
-    pics.clean = match pred {
-        Some(pred) if !clean_ready => put(
-            SLOT_CLEAN,
-            pred.map(|s| thumb_from(s, rec.input_is_linear, 1.0)),
-            &mut problems,
+    let compared = match compared {
+        Some(c) => c,
+        // Nothing to decode: the highlight-free thumbnail is there and there is no ground truth.
+        None if clean_ready && gt_path.is_none() => ComparedPictures {
+            clean: link(SLOT_CLEAN),
+            ..ComparedPictures::default()
+        },
+        // The prediction is decoded once, for its thumbnail and the error map.
+        None => compared_pictures(
+            index,
+            stored(&pred_dir.join(name)),
+            gt_path.map(|p| stored(&p)),
+            assets,
+            rec.input_is_linear,
+            clean_ready,
         ),
-        _ => link(SLOT_CLEAN),
     };
-    if let Some(gt) = gt {
-        pics.gt = put("gt", gt.map(|s| thumb_from(s, false, 1.0)), &mut problems);
-    }
+    pics.clean = compared.clean;
+    pics.gt = compared.gt;
+    pics.error = compared.error;
+    problems.extend(compared.problems);
     pics.problems = problems;
     pics
 }
@@ -456,12 +504,37 @@ fn build_report(
         .find(|p| p.is_dir())
         .unwrap_or_else(|| root.join("images"));
 
-    // Scores exactly as `hlr eval --pred O --gt G` computes them.
+    // Scores exactly as `hlr eval --pred O --gt G` computes them; each view's comparison pictures are made
+    // from the images the scoring decoded (at 24 Mpixel, decoding them again would cost seconds a view).
     let mut notes = Vec::new();
+    let index_of: HashMap<&str, usize> = rec
+        .views
+        .iter()
+        .enumerate()
+        .map(|(i, v)| (v.name.as_str(), i))
+        .collect();
+    let compared: Mutex<HashMap<usize, ComparedPictures>> = Mutex::new(HashMap::new());
+    let picture_scored = |name: &str, images: ScoredImages| {
+        let Some(&index) = index_of.get(name) else {
+            return;
+        };
+        let clean_ready = premade && assets.join(thumbnail_file(index, SLOT_CLEAN)).is_file();
+        let pics = compared_pictures(
+            index,
+            Ok(images.pred),
+            Some(Ok(images.gt)),
+            assets,
+            rec.input_is_linear,
+            clean_ready,
+        );
+        if let Ok(mut map) = compared.lock() {
+            map.insert(index, pics);
+        }
+    };
     let (scores, gt_diffuse): (Option<EvalReport>, Option<PathBuf>) = match &gt_root {
         Some(g) => {
             let dirs = eval_dirs_from_args(root, g, None);
-            match evaluate(&dirs) {
+            match evaluate_with(&dirs, &picture_scored) {
                 Ok(r) => (Some(r), Some(dirs.diffuse)),
                 Err(e) => {
                     notes.push(format!("ground truth at {}: {e:#}", g.display()));
@@ -476,11 +549,16 @@ fn build_report(
         .flat_map(|r| r.views.iter().map(|v| (v.name.as_str(), v)))
         .collect();
 
+    // A view whose scoring failed has no pictures yet: they are made from the files below.
+    let mut compared = compared.into_inner().unwrap_or_default();
+    let compared: Vec<Option<ComparedPictures>> =
+        (0..rec.views.len()).map(|i| compared.remove(&i)).collect();
     let pics: Vec<ViewPictures> = rec
         .views
         .par_iter()
+        .zip(compared)
         .enumerate()
-        .map(|(i, v)| {
+        .map(|(i, (v, c))| {
             view_pictures(
                 i,
                 v,
@@ -490,6 +568,7 @@ fn build_report(
                 gt_diffuse.as_deref(),
                 assets,
                 premade,
+                c,
             )
         })
         .collect();
