@@ -271,7 +271,43 @@ fn gaussian_taps(sigma: f64) -> (usize, Vec<f32>) {
 
 /// One row of the horizontal pass: `out[x] = Σ_k taps[k] src[x + k − radius]` over the taps inside the row
 /// (added in tap order, so the sum is the same as tap by tap with the outside ones skipped).
+///
+/// The pixels whose taps all lie inside the row are summed tap by tap across the row (each output still
+/// adds its taps in tap order, from 0, so the values are bit for bit those of the per-pixel sum, but the
+/// loop over pixels vectorises instead of waiting on one chain of additions per pixel); the `radius`
+/// pixels at each end take the per-pixel sum over their inside taps.
 fn blur_row(src: &[f32], out: &mut [f32], taps: &[f32], radius: usize) {
+    let n = src.len();
+    let (i0, i1) = if n > 2 * radius {
+        (radius, n - radius)
+    } else {
+        (n, n)
+    };
+    let edge = |x: usize| {
+        let lo = x.saturating_sub(radius);
+        let hi = (x + radius).min(n - 1);
+        taps[lo + radius - x..]
+            .iter()
+            .zip(&src[lo..=hi])
+            .fold(0.0, |acc, (t, s)| acc + t * s)
+    };
+    for x in (0..i0.min(n)).chain(i1.max(i0)..n) {
+        out[x] = edge(x);
+    }
+    if i1 > i0 {
+        let inner = &mut out[i0..i1];
+        inner.fill(0.0);
+        for (k, &t) in taps.iter().enumerate() {
+            for (o, s) in inner.iter_mut().zip(&src[i0 + k - radius..i1 + k - radius]) {
+                *o += t * s;
+            }
+        }
+    }
+}
+
+/// [`blur_row`] as one chain of additions per pixel: the reference the tests hold it to.
+#[cfg(test)]
+fn blur_row_per_pixel(src: &[f32], out: &mut [f32], taps: &[f32], radius: usize) {
     let last = src.len() - 1;
     for (x, o) in out.iter_mut().enumerate() {
         let lo = x.saturating_sub(radius);
@@ -359,32 +395,96 @@ pub(crate) fn blur_over_samples_into(
     }
     // Blur only the samples' bounding box: the pixels outside it carry value and weight 0, so the
     // result inside is the same as over the whole image (and a face is a fraction of the frame).
-    let w = view.width as usize;
-    let (mut x0, mut x1, mut y0, mut y1) = (usize::MAX, 0, usize::MAX, 0);
-    for &p in &view.pixel {
-        let (x, y) = (p as usize % w, p as usize / w);
-        x0 = x0.min(x);
-        x1 = x1.max(x);
-        y0 = y0.min(y);
-        y1 = y1.max(y);
-    }
-    let (cw, ch) = (x1 + 1 - x0, y1 + 1 - y0);
-    let crop = |p: u32| (p as usize / w - y0) * cw + (p as usize % w - x0);
+    let crop = SampleBox::of(view);
     let BlurBuffers { value, weight, tmp } = buffers;
     for buf in [&mut *value, &mut *weight] {
         buf.clear();
-        buf.resize(cw * ch, 0.0);
+        buf.resize(crop.width * crop.height, 0.0);
     }
-    for (s, &p) in view.pixel.iter().enumerate() {
-        value[crop(p)] = values[s];
-        weight[crop(p)] = 1.0;
+    crop.for_each_index(&view.pixel, |s, i| {
+        value[i] = values[s];
+        weight[i] = 1.0;
+    });
+    masked_blur(crop.width, crop.height, value, weight, sigma, tmp);
+    out.clear();
+    out.resize(view.len(), 0.0);
+    out.par_chunks_mut(BLUR_GATHER_CHUNK)
+        .zip(view.pixel.par_chunks(BLUR_GATHER_CHUNK))
+        .for_each(|(out, pixels)| {
+            crop.for_each_index(pixels, |s, i| out[s] = value[i] / weight[i].max(1e-12));
+        });
+}
+
+/// Samples per parallel task when the blurred values are read back.
+const BLUR_GATHER_CHUNK: usize = 1 << 14;
+
+/// The bounding box of a view's samples, and the samples' indices in it (row-major, `width` wide).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct SampleBox {
+    /// Image width.
+    image_width: u32,
+    x0: u32,
+    y0: u32,
+    width: usize,
+    height: usize,
+}
+
+impl SampleBox {
+    /// The box of `view`'s samples (empty for no samples). Samples are in pixel order, so the rows are
+    /// the first and last sample's; the columns take one pass.
+    fn of(view: &ViewSamples) -> SampleBox {
+        let w = view.width.max(1);
+        let (Some(&first), Some(&last)) = (view.pixel.first(), view.pixel.last()) else {
+            return SampleBox {
+                image_width: w,
+                x0: 0,
+                y0: 0,
+                width: 0,
+                height: 0,
+            };
+        };
+        let (mut x0, mut x1) = (u32::MAX, 0);
+        walk_rows(&view.pixel, w, |_, x, _| {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+        });
+        let (y0, y1) = (first / w, last / w);
+        SampleBox {
+            image_width: w,
+            x0,
+            y0,
+            width: (x1 + 1 - x0) as usize,
+            height: (y1 + 1 - y0) as usize,
+        }
     }
-    masked_blur(cw, ch, value, weight, sigma, tmp);
-    view.pixel
-        .par_iter()
-        .with_min_len(4096)
-        .map(|&p| value[crop(p)] / weight[crop(p)].max(1e-12))
-        .collect_into_vec(out);
+
+    /// Calls `f(k, i)` for the `k`-th of `pixels` (increasing, inside the box) with its index `i` in the box.
+    fn for_each_index(&self, pixels: &[u32], mut f: impl FnMut(usize, usize)) {
+        walk_rows(pixels, self.image_width, |k, x, y| {
+            f(
+                k,
+                (y - self.y0) as usize * self.width + (x - self.x0) as usize,
+            );
+        });
+    }
+}
+
+/// Calls `f(k, x, y)` for the `k`-th of the increasing pixel indices `pixels` of an image `width` wide,
+/// with one division for the first and the row walked forward after it (a division per pixel is most of
+/// the cost of moving samples in and out of an image).
+fn walk_rows(pixels: &[u32], width: u32, mut f: impl FnMut(usize, u32, u32)) {
+    let Some(&first) = pixels.first() else {
+        return;
+    };
+    let mut y = first / width;
+    let mut row_start = y * width;
+    for (k, &p) in pixels.iter().enumerate() {
+        while p - row_start >= width {
+            y += 1;
+            row_start += width;
+        }
+        f(k, p - row_start, y);
+    }
 }
 
 /// One view's half of a round at a per-vertex diffuse, in buffers kept from view to view and round to
@@ -692,6 +792,54 @@ mod tests {
         let g1 = |d: isize| gauss(d, 1.0);
         assert!((row[2] - 1.0).abs() < 1e-6 && (f64::from(row[1]) - g1(1)).abs() < 1e-6);
         assert!((f64::from(ones[0]) - (1.0 + g1(1) + g1(2) + g1(3))).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_vectorised_row_blur_is_the_per_pixel_sum_bit_for_bit() {
+        for sigma in [0.6, 1.5, 2.2] {
+            let (radius, taps) = gaussian_taps(sigma);
+            for n in [
+                1usize,
+                2,
+                5,
+                2 * radius,
+                2 * radius + 1,
+                2 * radius + 2,
+                37,
+                300,
+            ] {
+                let src: Vec<f32> = (0..n)
+                    .map(|i| {
+                        ((i * 7919 % 263) as f32 / 97.0 - 1.2)
+                            * if i % 5 == 0 { -1e-3 } else { 1.0 }
+                    })
+                    .collect();
+                let (mut fast, mut slow) = (vec![f32::NAN; n], vec![f32::NAN; n]);
+                blur_row(&src, &mut fast, &taps, radius);
+                blur_row_per_pixel(&src, &mut slow, &taps, radius);
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&fast), bits(&slow), "sigma {sigma}, {n} pixels");
+            }
+        }
+    }
+
+    #[test]
+    fn rows_walked_give_each_pixel_its_column_and_row() {
+        let width = 7u32;
+        let pixels: Vec<u32> = vec![3, 4, 6, 7, 20, 21, 22, 48, 49, 62];
+        let mut seen = Vec::new();
+        walk_rows(&pixels, width, |k, x, y| seen.push((k, x, y)));
+        let want: Vec<(usize, u32, u32)> = pixels
+            .iter()
+            .enumerate()
+            .map(|(k, &p)| (k, p % width, p / width))
+            .collect();
+        assert_eq!(seen, want);
+        // From any starting sample, as the parallel read-back starts.
+        let mut tail = Vec::new();
+        walk_rows(&pixels[5..], width, |k, x, y| tail.push((k + 5, x, y)));
+        assert_eq!(tail, want[5..]);
+        walk_rows(&[], width, |_, _, _| panic!("no pixels, no calls"));
     }
 
     #[test]
