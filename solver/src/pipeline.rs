@@ -867,8 +867,10 @@ fn separation_from_robust(
         .zip(std::mem::take(&mut result.g))
         .enumerate()
     {
+        let t_view = std::time::Instant::now();
         let image = held_image(j, view_in)?;
-        let made = {
+        let read_s = t_view.elapsed().as_secs_f64();
+        let (made, ratio_s) = {
             let (view, g) = (&view, &g[..]);
             let fused = (weight > 0.0)
                 .then(|| ratio_specular_from_image(view, image.view(), chroma))
@@ -879,16 +881,27 @@ fn separation_from_robust(
                         None
                     }
                 });
-            view_output(
+            let ratio_s = t_view.elapsed().as_secs_f64() - read_s;
+            let made = view_output(
                 view,
                 image.view(),
                 &result.diffuse,
                 chroma,
                 fused.as_deref().unwrap_or(g),
-            )
+            );
+            (made, ratio_s)
         };
+        let made_s = t_view.elapsed().as_secs_f64();
         views.push(made.counts());
         let done = on_view(j, chroma, made).is_break();
+        tracing::debug!(
+            view = view_in.name,
+            read_s,
+            ratio_s,
+            images_s = made_s - read_s - ratio_s,
+            written_s = t_view.elapsed().as_secs_f64() - made_s,
+            "view's outputs"
+        );
         // The view is written: its image goes (at full resolution, one view's at a time).
         drop(image);
         view_in.image.release();

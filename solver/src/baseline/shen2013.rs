@@ -216,10 +216,21 @@ pub fn shen2013(image: ImageRef<'_>) -> Result<Separated, BaselineError> {
 /// specular part it would return is this value in every channel. The pseudo-chromaticities go once the
 /// clusters are found, so a 24 Mpixel view costs the pixels, the labels and the result.
 pub(crate) fn shen2013_grey_specular(pixels: Vec<[f32; 3]>) -> Vec<f32> {
+    let t = std::time::Instant::now();
     let mut inputs = RatioInputs::from_clean_pixels(pixels);
+    let inputs_s = t.elapsed().as_secs_f64();
     let (labels, count) = clusters_by_greedy_scan(&inputs.pseudo);
+    let clusters_s = t.elapsed().as_secs_f64() - inputs_s;
     inputs.pseudo = Vec::new();
-    inputs.grey_specular(&labels, count)
+    let grey = inputs.grey_specular(&labels, count);
+    tracing::debug!(
+        clusters = count,
+        inputs_s,
+        clusters_s,
+        grey_s = t.elapsed().as_secs_f64() - inputs_s - clusters_s,
+        "intensity ratio"
+    );
+    grey
 }
 
 #[cfg(test)]
