@@ -334,19 +334,29 @@ fn blur_columns(src: &[f32], dst: &mut [f32], width: usize, taps: &[f32], radius
     });
 }
 
-/// Blurs the `width`-wide image `buf` in place by a Gaussian of `sigma` pixels (separable, radius 3σ, taps
-/// outside the image left out); `tmp` is the horizontal pass's buffer, reused.
-fn gaussian_blur(width: usize, buf: &mut [f32], sigma: f64, tmp: &mut Vec<f32>) {
-    if sigma <= 0.0 || width == 0 || buf.is_empty() {
+/// A normalised Gaussian blur of `value` over the pixels where `weight > 0` (separable, radius 3σ; taps
+/// outside the image are left out). In f32: the values are radiances of 8- or 16-bit images, and the
+/// buffers are image-sized.
+fn masked_blur(
+    width: usize,
+    height: usize,
+    value: &mut [f32],
+    weight: &mut [f32],
+    sigma: f64,
+    tmp: &mut Vec<f32>,
+) {
+    if sigma <= 0.0 || width == 0 || height == 0 {
         return;
     }
     let (radius, taps) = gaussian_taps(sigma);
     tmp.clear();
-    tmp.resize(buf.len(), 0.0);
-    tmp.par_chunks_mut(width)
-        .zip(buf.par_chunks(width))
-        .for_each(|(out, row)| blur_row(row, out, &taps, radius));
-    blur_columns(tmp, buf, width, &taps, radius);
+    tmp.resize(value.len(), 0.0);
+    for buf in [value, weight] {
+        tmp.par_chunks_mut(width)
+            .zip(buf.par_chunks(width))
+            .for_each(|(out, row)| blur_row(row, out, &taps, radius));
+        blur_columns(tmp, buf, width, &taps, radius);
+    }
 }
 
 /// A Gaussian blur (standard deviation `sigma` pixels) of one value per sample of `view` over the view's
@@ -357,14 +367,7 @@ pub(crate) fn blurred_over_samples(view: &ViewSamples, values: Vec<f32>, sigma: 
         return values;
     }
     let mut out = Vec::new();
-    blur_over_samples_into(
-        view,
-        &values,
-        sigma,
-        &mut BlurBuffers::default(),
-        None,
-        &mut out,
-    );
+    blur_over_samples_into(view, &values, sigma, &mut BlurBuffers::default(), &mut out);
     out
 }
 
@@ -377,16 +380,12 @@ pub(crate) struct BlurBuffers {
     tmp: Vec<f32>,
 }
 
-/// [`blurred_over_samples`] of `values` into `out`, with its image-sized buffers in `buffers`. `norm`: the
-/// view's [`blur_norm_at_samples`] for this `sigma`, where the caller keeps it (it depends only on where the
-/// samples are, so the rounds blur the coverage once per view instead of once per round); the result is
-/// the same bit for bit.
+/// [`blurred_over_samples`] of `values` into `out`, with its image-sized buffers in `buffers`.
 pub(crate) fn blur_over_samples_into(
     view: &ViewSamples,
     values: &[f32],
     sigma: f64,
     buffers: &mut BlurBuffers,
-    norm: Option<&[f32]>,
     out: &mut Vec<f32>,
 ) {
     if sigma <= 0.0 || view.is_empty() {
@@ -398,62 +397,22 @@ pub(crate) fn blur_over_samples_into(
     // result inside is the same as over the whole image (and a face is a fraction of the frame).
     let crop = SampleBox::of(view);
     let BlurBuffers { value, weight, tmp } = buffers;
-    value.clear();
-    value.resize(crop.width * crop.height, 0.0);
-    crop.for_each_index(&view.pixel, |s, i| value[i] = values[s]);
-    gaussian_blur(crop.width, value, sigma, tmp);
+    for buf in [&mut *value, &mut *weight] {
+        buf.clear();
+        buf.resize(crop.width * crop.height, 0.0);
+    }
+    crop.for_each_index(&view.pixel, |s, i| {
+        value[i] = values[s];
+        weight[i] = 1.0;
+    });
+    masked_blur(crop.width, crop.height, value, weight, sigma, tmp);
     out.clear();
     out.resize(view.len(), 0.0);
-    let made;
-    let norm = match norm {
-        Some(n) => n,
-        None => {
-            made = coverage_blurred_at(view, &crop, sigma, weight, tmp);
-            &made
-        }
-    };
     out.par_chunks_mut(BLUR_GATHER_CHUNK)
         .zip(view.pixel.par_chunks(BLUR_GATHER_CHUNK))
-        .zip(norm.par_chunks(BLUR_GATHER_CHUNK))
-        .for_each(|((out, pixels), norm)| {
-            crop.for_each_index(pixels, |s, i| out[s] = value[i] / norm[s]);
+        .for_each(|(out, pixels)| {
+            crop.for_each_index(pixels, |s, i| out[s] = value[i] / weight[i].max(1e-12));
         });
-}
-
-/// The normaliser of [`blur_over_samples_into`] at each sample of `view`: the blurred coverage (1 at every
-/// sample, 0 elsewhere), at least 1e-12.
-pub(crate) fn blur_norm_at_samples(
-    view: &ViewSamples,
-    sigma: f64,
-    buffers: &mut BlurBuffers,
-) -> Vec<f32> {
-    if sigma <= 0.0 || view.is_empty() {
-        return Vec::new();
-    }
-    let crop = SampleBox::of(view);
-    let BlurBuffers { weight, tmp, .. } = buffers;
-    coverage_blurred_at(view, &crop, sigma, weight, tmp)
-}
-
-/// [`blur_norm_at_samples`] in the crop `crop`, with `weight` and `tmp` as its buffers.
-fn coverage_blurred_at(
-    view: &ViewSamples,
-    crop: &SampleBox,
-    sigma: f64,
-    weight: &mut Vec<f32>,
-    tmp: &mut Vec<f32>,
-) -> Vec<f32> {
-    weight.clear();
-    weight.resize(crop.width * crop.height, 0.0);
-    crop.for_each_index(&view.pixel, |_, i| weight[i] = 1.0);
-    gaussian_blur(crop.width, weight, sigma, tmp);
-    let mut norm = vec![0.0f32; view.len()];
-    norm.par_chunks_mut(BLUR_GATHER_CHUNK)
-        .zip(view.pixel.par_chunks(BLUR_GATHER_CHUNK))
-        .for_each(|(norm, pixels)| {
-            crop.for_each_index(pixels, |s, i| norm[s] = weight[i].max(1e-12));
-        });
-    norm
 }
 
 /// Samples per parallel task when the blurred values are read back.
@@ -574,7 +533,6 @@ fn view_round(
     diffuse: &[[f32; 3]],
     chroma: [f64; 3],
     settings: &RobustSettings,
-    norm: &[f32],
     buf: &mut RoundBuffers,
 ) -> ViewShare {
     (0..view.len())
@@ -596,7 +554,6 @@ fn view_round(
         &buf.along,
         settings.smoothing,
         &mut buf.blur,
-        Some(norm),
         &mut buf.g,
     );
     // The non-negative garrote of the L1 prior's support: zero below μ like the soft threshold, but
@@ -708,12 +665,6 @@ pub fn robust_separation(
     // a pass over all views' g and weights would give.
     // `sums` is the previous pass's buffer, reused (zeroed) so that two never live at once.
     let mut buf = RoundBuffers::default();
-    // The residual's blur divides by the blurred coverage, which is the same in every round.
-    let norms: Vec<Vec<f32>> = problem
-        .views
-        .iter()
-        .map(|v| blur_norm_at_samples(v, settings.smoothing, &mut buf.blur))
-        .collect();
     let mut pass_at =
         |diffuse: &[[f32; 3]], mut sums: Vec<[f32; 4]>, next: bool, keep_g: bool| -> Pass {
             sums.clear();
@@ -729,8 +680,8 @@ pub fn robust_separation(
                 g: Vec::new(),
             };
             let mut scratch = Vec::new();
-            for (view, norm) in problem.views.iter().zip(&norms) {
-                let share = view_round(view, diffuse, chroma, settings, norm, &mut buf);
+            for view in &problem.views {
+                let share = view_round(view, diffuse, chroma, settings, &mut buf);
                 pass.loss += share.loss;
                 pass.g_sum += share.g_sum;
                 if next {
@@ -806,8 +757,7 @@ mod tests {
             .map(|i| f32::from(u8::from(i % 3 != 0)))
             .collect();
         let (mut v, mut m) = (value.clone(), weight.clone());
-        gaussian_blur(w, &mut v, sigma, &mut Vec::new());
-        gaussian_blur(w, &mut m, sigma, &mut Vec::new());
+        masked_blur(w, h, &mut v, &mut m, sigma, &mut Vec::new());
         let radius = (3.0 * sigma).ceil() as isize;
         let gauss = |d: isize, sigma: f64| (-0.5 * (d as f64 / sigma).powi(2)).exp();
         let g = |d: isize| gauss(d, sigma);
@@ -838,8 +788,7 @@ mod tests {
         // A single row and a single column blur along their one dimension only.
         let mut row = vec![0.0, 0.0, 1.0, 0.0, 0.0];
         let mut ones = vec![1.0; 5];
-        gaussian_blur(5, &mut row, 1.0, &mut Vec::new());
-        gaussian_blur(5, &mut ones, 1.0, &mut Vec::new());
+        masked_blur(5, 1, &mut row, &mut ones, 1.0, &mut Vec::new());
         let g1 = |d: isize| gauss(d, 1.0);
         assert!((row[2] - 1.0).abs() < 1e-6 && (f64::from(row[1]) - g1(1)).abs() < 1e-6);
         assert!((f64::from(ones[0]) - (1.0 + g1(1) + g1(2) + g1(3))).abs() < 1e-6);
@@ -891,32 +840,6 @@ mod tests {
         walk_rows(&pixels[5..], width, |k, x, y| tail.push((k + 5, x, y)));
         assert_eq!(tail, want[5..]);
         walk_rows(&[], width, |_, _, _| panic!("no pixels, no calls"));
-    }
-
-    #[test]
-    fn a_kept_normaliser_gives_the_blur_bit_for_bit() {
-        let problem = crate::test_scene::problem_with_random_images(3, 2, 1, 64);
-        let view = &problem.views[0];
-        assert!(view.len() > 100);
-        let values: Vec<f32> = (0..view.len())
-            .map(|s| ((s * 7919 % 101) as f32 / 50.0) - 1.0)
-            .collect();
-        let mut buffers = BlurBuffers::default();
-        let norm = blur_norm_at_samples(view, 1.5, &mut buffers);
-        let (mut with_norm, mut without) = (Vec::new(), Vec::new());
-        blur_over_samples_into(
-            view,
-            &values,
-            1.5,
-            &mut buffers,
-            Some(&norm),
-            &mut with_norm,
-        );
-        blur_over_samples_into(view, &values, 1.5, &mut buffers, None, &mut without);
-        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&with_norm), bits(&without));
-        // The blur smooths: not the values it was given.
-        assert_ne!(bits(&with_norm), bits(&values));
     }
 
     #[test]
