@@ -35,7 +35,10 @@ use crate::reduce::scatter_to_vertices;
 use crate::robust::{
     chroma_from_cross_view, chroma_from_residuals, robust_separation, RobustResult, RobustSettings,
 };
-use crate::samples::{subsampled, view_samples_from_raster, ViewImage, ViewSamples};
+use crate::samples::{
+    fine_samples_from_coarse, subsampled, view_samples_and_faces_from_raster, SampleFaces,
+    ViewImage, ViewSamples,
+};
 use crate::sh::{sh_basis, SH_COUNT};
 use crate::subdivide::{levels_for_pixels_per_vertex, raster_of_subdivided, subdivided};
 
@@ -451,7 +454,7 @@ pub fn separate_into(
     let robust =
         settings.model == ReflectionModel::Dichromatic && settings.variant == Variant::Robust;
     let optimizer = settings.optimizer.resolved(robust);
-    let mut problem = problem_from_input(input, settings)?;
+    let (mut problem, mut coarse_faces) = problem_and_faces_from_input(input, settings, robust)?;
     if robust && input_pixels(input) > settings.release_between_samplings {
         // Stage 1 reads only the samples, and the subdivided mesh's sampling reads the images again: a
         // large capture's images need not be resident beside stage 1's problem and moments (its peak).
@@ -465,6 +468,8 @@ pub fn separate_into(
     let levels = robust.then(|| robust_levels(&problem, settings.diffuse_resolution));
     // The fast optimiser works on moments, whose cost does not grow with the pixels: it fits every pixel.
     if robust && settings.stage1_grid > 1 && optimizer == Optimizer::Adam {
+        // Stage 1's subset is not every usable pixel: the fine problem samples the images again.
+        coarse_faces = None;
         problem.views = problem
             .views
             .iter()
@@ -498,6 +503,7 @@ pub fn separate_into(
     if let (Some(levels), true, Optimizer::Fast, true) =
         (levels, run_mirror, optimizer, side_by_side)
     {
+        drop(coarse_faces.take());
         // The robust stage takes nothing from stage 1 but the light for the albedo (and its chromaticity
         // where the views give none), so the two run side by side: each keeps the cores the other leaves.
         tracing::info!(
@@ -526,9 +532,15 @@ pub fn separate_into(
                 .map(|stage| (params, stage))
             },
             || {
-                robust_stage(input, settings, levels, &normals, None, &mut |m, i, t| {
-                    report(m, i, t)
-                })
+                robust_stage(
+                    input,
+                    settings,
+                    levels,
+                    &normals,
+                    None,
+                    None,
+                    &mut |m, i, t| report(m, i, t),
+                )
             },
         );
         drop(problem);
@@ -543,6 +555,7 @@ pub fn separate_into(
                 levels,
                 &normals,
                 Some(project_chroma(params.chroma)),
+                None,
                 &mut |m, i, t| report(m, i, t),
             )?
             .ok_or(SolverError::NotSeen)?,
@@ -580,13 +593,15 @@ pub fn separate_into(
 
     if let Some(levels) = levels {
         let normals = std::mem::take(&mut problem.normals);
-        drop(problem);
+        // The fine problem is made from the input mesh's samples where they are every usable pixel.
+        let coarse = coarse_faces.take().map(|faces| (problem, faces));
         let stage = robust_stage(
             input,
             settings,
             levels,
             &normals,
             Some(project_chroma(params.chroma)),
+            coarse,
             on_iteration,
         )?
         .ok_or(SolverError::NotSeen)?;
@@ -735,12 +750,16 @@ struct RobustStage {
 /// The robust variant's stage 2 (see [`crate::robust`]) on the input mesh (whose unit normals are
 /// `normals`) subdivided `levels` times. The light's chromaticity comes from the views' cross-view
 /// differences, else `fallback` (stage 1's); `None` when there is neither.
+///
+/// With `coarse` (the input mesh's problem and its samples' triangles) the fine problem is made from its
+/// samples ([`fine_samples_from_coarse`]), the same samples without rasterizing and reading every view again.
 fn robust_stage(
     input: &SceneInput<'_>,
     settings: &Settings,
     levels: u32,
     normals: &[[f32; 3]],
     fallback: Option<[f64; 3]>,
+    coarse: Option<(Problem, Vec<SampleFaces>)>,
     on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
 ) -> Result<Option<RobustStage>, SolverError> {
     let mut fine_mesh = subdivided(input.vertices, input.faces, Some(normals), None, levels)
@@ -750,15 +769,45 @@ fn robust_stage(
     // faces go once every view is sampled.
     let fine_normals = fine_mesh.normals.take().unwrap_or_default();
     let fine_vertices = std::mem::take(&mut fine_mesh.vertices);
-    let mut fine = problem_from_mesh(
-        input,
-        fine_vertices,
-        &fine_mesh.faces,
-        fine_normals,
-        Some((input.vertices, input.faces, levels)),
-        settings,
-        true,
-    )?;
+    let mut fine = match coarse {
+        Some((coarse, faces)) if faces.len() == coarse.views.len() => {
+            let vertex_count = fine_vertices.len();
+            let mut views = Vec::with_capacity(coarse.views.len());
+            for (j, (view, tri)) in coarse.views.into_iter().zip(faces).enumerate() {
+                let fine_view =
+                    fine_samples_from_coarse(view, tri, levels, &fine_mesh.faces, vertex_count)
+                        .map_err(|message| SolverError::View {
+                            view: j,
+                            name: input.views.get(j).map_or("", |v| v.name).to_string(),
+                            message,
+                        })?;
+                views.push(fine_view);
+            }
+            // As after a sampling that read them: the outputs read the images again.
+            for view in &input.views {
+                view.image.release();
+            }
+            Problem::new(
+                fine_vertices,
+                fine_normals,
+                views,
+                settings.sphere_directions,
+            )
+        }
+        _ => {
+            problem_from_mesh(
+                input,
+                fine_vertices,
+                &fine_mesh.faces,
+                fine_normals,
+                Some((input.vertices, input.faces, levels)),
+                settings,
+                true,
+                false,
+            )?
+            .0
+        }
+    };
     drop(fine_mesh);
     tracing::debug!(
         seconds = t_fine.elapsed().as_secs_f64(),
@@ -937,7 +986,17 @@ fn log_stage(report: &StageReport) {
 }
 
 /// Checks the input, rasterizes every view and keeps its usable pixels.
+#[cfg(test)]
 fn problem_from_input(input: &SceneInput<'_>, settings: &Settings) -> Result<Problem, SolverError> {
+    Ok(problem_and_faces_from_input(input, settings, false)?.0)
+}
+
+/// [`problem_from_input`], and with `keep_faces` every sample's triangle (for [`fine_samples_from_coarse`]).
+fn problem_and_faces_from_input(
+    input: &SceneInput<'_>,
+    settings: &Settings,
+    keep_faces: bool,
+) -> Result<(Problem, Option<Vec<SampleFaces>>), SolverError> {
     if input.views.is_empty() {
         return Err(SolverError::NoViews);
     }
@@ -985,6 +1044,7 @@ fn problem_from_input(input: &SceneInput<'_>, settings: &Settings) -> Result<Pro
         None,
         settings,
         false,
+        keep_faces,
     )
 }
 
@@ -1003,8 +1063,10 @@ fn problem_from_mesh(
     coarse: Option<CoarseMesh<'_>>,
     settings: &Settings,
     release: bool,
-) -> Result<Problem, SolverError> {
+    keep_faces: bool,
+) -> Result<(Problem, Option<Vec<SampleFaces>>), SolverError> {
     let vertex_count = vertices.len();
+    let mut sample_faces = keep_faces.then(|| Vec::with_capacity(input.views.len()));
     let (raster_vertices, raster_faces, levels) = coarse.unwrap_or((&vertices, faces, 0));
     let mut views = Vec::with_capacity(input.views.len());
     for (j, view) in input.views.iter().enumerate() {
@@ -1024,7 +1086,7 @@ fn problem_from_mesh(
             cause,
         })?;
         let image = held_image(j, view)?;
-        let samples = view_samples_from_raster(
+        let (samples, tri) = view_samples_and_faces_from_raster(
             &raster,
             faces,
             vertex_count,
@@ -1032,12 +1094,16 @@ fn problem_from_mesh(
             view.saturated,
             settings.saturation,
             pose.inverse().translation,
+            keep_faces,
         )
         .map_err(|message| SolverError::View {
             view: j,
             name: view.name.to_string(),
             message,
         })?;
+        if let (Some(all), Some(tri)) = (&mut sample_faces, tri) {
+            all.push(tri);
+        }
         drop(image);
         if release {
             // The last sampling of the view: its samples hold the covered pixels' colours until the
@@ -1062,11 +1128,9 @@ fn problem_from_mesh(
             threshold: settings.saturation,
         });
     }
-    Ok(Problem::new(
-        vertices,
-        normals,
-        views,
-        settings.sphere_directions,
+    Ok((
+        Problem::new(vertices, normals, views, settings.sphere_directions),
+        sample_faces,
     ))
 }
 
@@ -1988,6 +2052,51 @@ mod tests {
                 SolverError::Settings(_)
             ));
         }
+    }
+
+    #[test]
+    fn fine_samples_from_the_coarse_ones_are_those_of_the_subdivided_raster() {
+        let scene = model_scene(4, 5, 64);
+        let input = scene.input();
+        // A low threshold, so that some covered pixels are saturated and move too.
+        let settings = Settings {
+            saturation: 0.3,
+            ..Settings::default()
+        };
+        for levels in [0u32, 1, 2] {
+            let (coarse, faces) = problem_and_faces_from_input(&input, &settings, true).unwrap();
+            let faces = faces.unwrap();
+            assert!(coarse.views.iter().any(|v| !v.saturated.pixel.is_empty()));
+            let normals = unit_normals(input.vertices, input.faces, input.normals);
+            let fine =
+                subdivided(input.vertices, input.faces, Some(&normals), None, levels).unwrap();
+            let (sampled, _) = problem_from_mesh(
+                &input,
+                fine.vertices.clone(),
+                &fine.faces,
+                fine.normals.clone().unwrap(),
+                Some((input.vertices, input.faces, levels)),
+                &settings,
+                false,
+                false,
+            )
+            .unwrap();
+            let mut usable = 0;
+            for (j, (view, tri)) in coarse.views.into_iter().zip(faces).enumerate() {
+                let moved =
+                    fine_samples_from_coarse(view, tri, levels, &fine.faces, fine.vertices.len())
+                        .unwrap();
+                usable += moved.len();
+                assert_eq!(moved, sampled.views[j], "view {j}, {levels} levels");
+            }
+            assert!(usable > 0);
+        }
+        // Triangles that do not match the samples are refused, not a panic.
+        let (coarse, faces) = problem_and_faces_from_input(&input, &settings, true).unwrap();
+        let view = coarse.views.into_iter().next().unwrap();
+        let mut tri = faces.unwrap().swap_remove(0);
+        tri.usable.pop();
+        assert!(fine_samples_from_coarse(view, tri, 1, input.faces, input.vertices.len()).is_err());
     }
 
     #[test]

@@ -317,7 +317,42 @@ pub fn view_samples_from_raster<'a>(
     saturation: f32,
     centre: [f64; 3],
 ) -> Result<ViewSamples, String> {
-    let image = image.into();
+    let (samples, _) = view_samples_and_faces_from_raster(
+        raster,
+        faces,
+        vertex_count,
+        image.into(),
+        saturated_mask,
+        saturation,
+        centre,
+        false,
+    )?;
+    Ok(samples)
+}
+
+/// The triangle (index into the face list the raster was made from) of every usable and every saturated
+/// sample of a view, in sample order: what [`fine_samples_from_coarse`] needs to move the samples onto a
+/// subdivision of that mesh.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct SampleFaces {
+    /// The triangle of each usable sample.
+    pub usable: Vec<u32>,
+    /// The triangle of each saturated sample.
+    pub saturated: Vec<u32>,
+}
+
+/// [`view_samples_from_raster`], and with `keep_faces` each sample's triangle.
+#[allow(clippy::too_many_arguments)]
+pub fn view_samples_and_faces_from_raster(
+    raster: &Raster,
+    faces: &[[u32; 3]],
+    vertex_count: usize,
+    image: ViewImage<'_>,
+    saturated_mask: Option<&[bool]>,
+    saturation: f32,
+    centre: [f64; 3],
+    keep_faces: bool,
+) -> Result<(ViewSamples, Option<SampleFaces>), String> {
     let pixels = raster.width as usize * raster.height as usize;
     if image.width() != raster.width || image.height() != raster.height {
         return Err(format!(
@@ -361,6 +396,10 @@ pub fn view_samples_from_raster<'a>(
     let mut bary = Vec::with_capacity(hits);
     let mut ids: Vec<[u32; 3]> = Vec::with_capacity(hits);
     let mut saturated = SaturatedSamples::default();
+    let mut tri_of = keep_faces.then(|| SampleFaces {
+        usable: Vec::with_capacity(hits),
+        saturated: Vec::new(),
+    });
     let mut covered = 0usize;
     for (p, &tri) in raster.tri.iter().enumerate() {
         if tri == NO_HIT {
@@ -384,17 +423,97 @@ pub fn view_samples_from_raster<'a>(
             pixel.push(p as u32);
             bary.push(raster.bary[p]);
             ids.push(face);
+            if let Some(t) = &mut tri_of {
+                t.usable.push(tri);
+            }
         } else {
             saturated.pixel.push(p as u32);
             saturated.vertices.push(face);
             saturated.bary.push(raster.bary[p]);
+            if let Some(t) = &mut tri_of {
+                t.saturated.push(tri);
+            }
         }
     }
 
     let colours = SampleColours::from_pixels(&image, &pixel);
-    Ok(assemble(
+    let samples = assemble(
         raster.width,
         raster.height,
+        centre,
+        covered,
+        pixel,
+        bary,
+        colours,
+        &ids,
+        saturated,
+        vertex_count,
+    );
+    Ok((samples, tri_of))
+}
+
+/// The samples of `view` (made from a raster of a mesh, with `faces` their triangles) moved onto that mesh
+/// subdivided `levels` times (`fine_faces`, `vertex_count` vertices): the same pixels and colours, each on
+/// the fine triangle under it with its barycentric weights there ([`fine_triangle_from_coarse`], as
+/// [`raster_of_subdivided`] moves a raster). The same samples as [`view_samples_from_raster`] of the
+/// subdivided raster, without rasterizing or reading the image again.
+///
+/// [`fine_triangle_from_coarse`]: crate::subdivide::fine_triangle_from_coarse
+/// [`raster_of_subdivided`]: crate::subdivide::raster_of_subdivided
+pub fn fine_samples_from_coarse(
+    view: ViewSamples,
+    faces: SampleFaces,
+    levels: u32,
+    fine_faces: &[[u32; 3]],
+    vertex_count: usize,
+) -> Result<ViewSamples, String> {
+    if faces.usable.len() != view.len() || faces.saturated.len() != view.saturated.pixel.len() {
+        return Err(format!(
+            "{} triangles for {} samples and {} for {} saturated ones",
+            faces.usable.len(),
+            view.len(),
+            faces.saturated.len(),
+            view.saturated.pixel.len()
+        ));
+    }
+    let ViewSamples {
+        width,
+        height,
+        centre,
+        covered,
+        pixel,
+        mut bary,
+        colours,
+        mut saturated,
+        ..
+    } = view;
+    let to_fine = |tri: u32, w: &mut [f32; 2]| -> Option<[u32; 3]> {
+        let mut t = tri;
+        for _ in 0..levels {
+            (t, *w) = crate::subdivide::fine_triangle_from_coarse(t, *w);
+        }
+        fine_faces
+            .get(t as usize)
+            .copied()
+            .filter(|f| f.iter().all(|&v| (v as usize) < vertex_count))
+    };
+    let bad = || format!("a sample's triangle is not in the mesh subdivided {levels} times");
+    let ids: Vec<[u32; 3]> = bary
+        .par_iter_mut()
+        .zip(&faces.usable)
+        .map(|(w, &t)| to_fine(t, w))
+        .collect::<Option<_>>()
+        .ok_or_else(bad)?;
+    saturated.vertices = saturated
+        .bary
+        .par_iter_mut()
+        .zip(&faces.saturated)
+        .map(|(w, &t)| to_fine(t, w))
+        .collect::<Option<_>>()
+        .ok_or_else(bad)?;
+    Ok(assemble(
+        width,
+        height,
         centre,
         covered,
         pixel,
