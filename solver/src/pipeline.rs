@@ -53,8 +53,9 @@ const CHROMA_FRACTION: f64 = 0.01;
 /// holding its problem beside the fine one costs memory (12 × 3000×2000: +0.5 GB for no measurable gain).
 const SIDE_BY_SIDE_SAMPLES: usize = 4_000_000;
 
-/// The default of [`Settings::release_between_samplings`]: a second decode costs 2-4 s at 12 × 24 Mpixel on
-/// 2 cores, against 0.9 GB less at stage 1's peak. Below it (the paper size is 4 M pixels, 12 views of
+/// The default of [`Settings::release_between_samplings`]: 0.9 GB less at stage 1's peak at 12 × 24 Mpixel.
+/// The outputs read every image again in any case; only where the fine mesh is sampled from the images
+/// (stage 1 on a subset of the pixels) does releasing them cost a second decode (2-4 s there on 2 cores). Below it (the paper size is 4 M pixels, 12 views of
 /// 600×800 are 6 M) the images stay: the memory is small and the decode would be a few percent of the run.
 pub const RELEASE_BETWEEN_SAMPLINGS: u64 = 50_000_000;
 
@@ -205,8 +206,8 @@ pub struct Settings {
     /// Rasterizer options.
     pub raster: RasterOptions,
     /// Above this many image pixels over all views, the robust variant lets the images it holds in slots
-    /// ([`crate::image_slot`]) go between stage 1's sampling and the subdivided mesh's, which reads them
-    /// again (see [`RELEASE_BETWEEN_SAMPLINGS`]).
+    /// ([`crate::image_slot`]) go once stage 1's samples are taken, not once the subdivided mesh's are
+    /// (see [`RELEASE_BETWEEN_SAMPLINGS`]).
     pub release_between_samplings: u64,
 }
 
@@ -1690,6 +1691,8 @@ mod tests {
     fn stage_one_on_a_pixel_grid_changes_no_robust_output_image() {
         // In the robust variant stage 1 only gives the light: fitting it on one pixel in four must leave
         // the highlight-free images and the specular exactly as with every pixel, and the light close.
+        // With every pixel the fine problem is made from stage 1's samples (`fine_samples_from_coarse`),
+        // on the grid by rasterizing and sampling the fine mesh: the images must not tell the two apart.
         let scene = textured_scene();
         let run = |grid: u32| {
             let settings = Settings {
