@@ -1056,6 +1056,7 @@ type CoarseMesh<'a> = (&'a [[f32; 3]], &'a [[u32; 3]], u32);
 /// its usable pixels. With `coarse = Some((vertices, faces, levels))` the mesh is that one subdivided
 /// `levels` times: the coarse mesh is rasterized and each raster moved to the fine triangles
 /// ([`raster_of_subdivided`]), the same raster for a fraction of the work.
+#[allow(clippy::too_many_arguments)]
 fn problem_from_mesh(
     input: &SceneInput<'_>,
     vertices: Vec<[f32; 3]>,
