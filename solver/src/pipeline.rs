@@ -1055,7 +1055,9 @@ type CoarseMesh<'a> = (&'a [[f32; 3]], &'a [[u32; 3]], u32);
 /// Rasterizes every view of `input` against the mesh `vertices`, `faces` (checked by the caller) and keeps
 /// its usable pixels. With `coarse = Some((vertices, faces, levels))` the mesh is that one subdivided
 /// `levels` times: the coarse mesh is rasterized and each raster moved to the fine triangles
-/// ([`raster_of_subdivided`]), the same raster for a fraction of the work.
+/// ([`raster_of_subdivided`]), the same raster for a fraction of the work. With `release` each view's
+/// image is let go once it is sampled; with `keep_faces` every sample's triangle comes back too (for
+/// [`fine_samples_from_coarse`]).
 #[allow(clippy::too_many_arguments)]
 fn problem_from_mesh(
     input: &SceneInput<'_>,
