@@ -992,7 +992,8 @@ fn problem_from_input(input: &SceneInput<'_>, settings: &Settings) -> Result<Pro
     Ok(problem_and_faces_from_input(input, settings, false)?.0)
 }
 
-/// [`problem_from_input`], and with `keep_faces` every sample's triangle (for [`fine_samples_from_coarse`]).
+/// Checks the input, rasterizes every view and keeps its usable pixels; with `keep_faces` also every
+/// sample's triangle (for [`fine_samples_from_coarse`]).
 fn problem_and_faces_from_input(
     input: &SceneInput<'_>,
     settings: &Settings,
