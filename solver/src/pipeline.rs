@@ -55,8 +55,9 @@ const SIDE_BY_SIDE_SAMPLES: usize = 4_000_000;
 
 /// The default of [`Settings::release_between_samplings`]: 0.9 GB less at stage 1's peak at 12 × 24 Mpixel.
 /// The outputs read every image again in any case; only where the fine mesh is sampled from the images
-/// (stage 1 on a subset of the pixels) does releasing them cost a second decode (2-4 s there on 2 cores). Below it (the paper size is 4 M pixels, 12 views of
-/// 600×800 are 6 M) the images stay: the memory is small and the decode would be a few percent of the run.
+/// (stage 1 on a subset of the pixels) does releasing them cost a second decode (2-4 s there on 2 cores).
+/// Below it (the paper size is 4 M pixels, 12 views of 600×800 are 6 M) the images stay: the memory is
+/// small.
 pub const RELEASE_BETWEEN_SAMPLINGS: u64 = 50_000_000;
 
 /// Pixels of every view's image together.
@@ -457,8 +458,8 @@ pub fn separate_into(
     let optimizer = settings.optimizer.resolved(robust);
     let (mut problem, mut coarse_faces) = problem_and_faces_from_input(input, settings, robust)?;
     if robust && input_pixels(input) > settings.release_between_samplings {
-        // Stage 1 reads only the samples, and the subdivided mesh's sampling reads the images again: a
-        // large capture's images need not be resident beside stage 1's problem and moments (its peak).
+        // Stage 1 reads only the samples, and the outputs read the images again: a large capture's images
+        // need not be resident beside stage 1's problem and moments (its peak).
         for view in &input.views {
             view.image.release();
         }
