@@ -326,7 +326,15 @@ pub fn ssim_in_box(
     Ok((sums[0] / n + sums[1] / n + sums[2] / n) / 3.0)
 }
 
-/// Sum of the SSIM map per channel over output rows `r0..r1` (relative to the cropped map).
+/// Output columns of the SSIM map one tile of a band covers: the tile's horizontally filtered moments
+/// (5 × (`BAND_ROWS` + 10) rows × 64 columns of f64, 230 KB) stay in a core's L2 cache while the vertical
+/// pass reads each of their rows 11 times. A band as wide as the box (a 4000-pixel face box: 9 MB) does
+/// not, and the vertical pass then waits on the shared cache.
+const STRIP_COLS: usize = 64;
+
+/// Sum of the SSIM map per channel over output rows `r0..r1` (relative to the cropped map), in tiles of
+/// [`STRIP_COLS`] columns. Each map value is the same bit for bit whatever the tiling (every filter adds its
+/// taps in tap order, from 0); only the order in which they are summed differs.
 fn ssim_band_sums(
     pred: &[f32],
     gt: &[f32],
@@ -340,61 +348,68 @@ fn ssim_band_sums(
     let c2 = (SSIM_K2 * 1.0f64).powi(2);
     let out_w = bbox.width() - 2 * SSIM_RADIUS;
     let in_rows = r1 - r0 + 2 * SSIM_RADIUS;
-    // Horizontally filtered moments of the band's input rows: x, y, xx, yy, xy.
-    let mut h: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; in_rows * out_w]);
-    let mut line_x = vec![0.0f64; bbox.width()];
-    let mut line_y = vec![0.0f64; bbox.width()];
-    let mut acc: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; out_w]);
+    // Horizontally filtered moments of the tile's input rows: x, y, xx, yy, xy, `STRIP_COLS` a row.
+    let mut h: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; in_rows * STRIP_COLS]);
+    let mut line_x = vec![0.0f64; STRIP_COLS + 2 * SSIM_RADIUS];
+    let mut line_y = vec![0.0f64; STRIP_COLS + 2 * SSIM_RADIUS];
+    let mut acc: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; STRIP_COLS]);
     let mut sums = [0.0f64; 3];
     for (c, sum) in sums.iter_mut().enumerate() {
-        for r in 0..in_rows {
-            let y = bbox.y0 + r0 + r;
-            let base = y * width + bbox.x0;
-            for (i, (lx, ly)) in line_x.iter_mut().zip(line_y.iter_mut()).enumerate() {
-                *lx = f64::from(pred[(base + i) * 3 + c]);
-                *ly = f64::from(gt[(base + i) * 3 + c]);
-            }
-            let row = r * out_w..(r + 1) * out_w;
-            let [hx, hy, hxx, hyy, hxy] = &mut h;
-            let (hx, hy) = (&mut hx[row.clone()], &mut hy[row.clone()]);
-            let (hxx, hyy, hxy) = (&mut hxx[row.clone()], &mut hyy[row.clone()], &mut hxy[row]);
-            for i in 0..out_w {
-                let (mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-                for (k, w) in kernel.iter().enumerate() {
-                    let a = line_x[i + k];
-                    let b = line_y[i + k];
-                    sx += w * a;
-                    sy += w * b;
-                    sxx += w * a * a;
-                    syy += w * b * b;
-                    sxy += w * a * b;
+        for s0 in (0..out_w).step_by(STRIP_COLS) {
+            let sw = STRIP_COLS.min(out_w - s0);
+            let span = sw + 2 * SSIM_RADIUS;
+            for r in 0..in_rows {
+                let y = bbox.y0 + r0 + r;
+                let base = y * width + bbox.x0 + s0;
+                for (i, (lx, ly)) in line_x[..span]
+                    .iter_mut()
+                    .zip(line_y[..span].iter_mut())
+                    .enumerate()
+                {
+                    *lx = f64::from(pred[(base + i) * 3 + c]);
+                    *ly = f64::from(gt[(base + i) * 3 + c]);
                 }
-                hx[i] = sx;
-                hy[i] = sy;
-                hxx[i] = sxx;
-                hyy[i] = syy;
-                hxy[i] = sxy;
-            }
-        }
-        for r in 0..(r1 - r0) {
-            acc.iter_mut().for_each(|a| a.fill(0.0));
-            for (k, w) in kernel.iter().enumerate() {
-                let row = (r + k) * out_w..(r + k + 1) * out_w;
-                for (a, hm) in acc.iter_mut().zip(h.iter()) {
-                    for (av, hv) in a.iter_mut().zip(&hm[row.clone()]) {
-                        *av += w * hv;
+                let row = r * STRIP_COLS..r * STRIP_COLS + sw;
+                let [hx, hy, hxx, hyy, hxy] = &mut h;
+                let (hx, hy) = (&mut hx[row.clone()], &mut hy[row.clone()]);
+                let (hxx, hyy, hxy) = (&mut hxx[row.clone()], &mut hyy[row.clone()], &mut hxy[row]);
+                for out in [&mut *hx, &mut *hy, &mut *hxx, &mut *hyy, &mut *hxy] {
+                    out.fill(0.0);
+                }
+                // Tap by tap across the tile's row, so the loop over pixels vectorises; each pixel still
+                // adds its taps in tap order.
+                for (k, &w) in kernel.iter().enumerate() {
+                    let (lx, ly) = (&line_x[k..k + sw], &line_y[k..k + sw]);
+                    for i in 0..sw {
+                        let (a, b) = (lx[i], ly[i]);
+                        hx[i] += w * a;
+                        hy[i] += w * b;
+                        hxx[i] += w * a * a;
+                        hyy[i] += w * b * b;
+                        hxy[i] += w * a * b;
                     }
                 }
             }
-            let [ux, uy, uxx, uyy, uxy] = &acc;
-            for i in 0..out_w {
-                let (mx, my) = (ux[i], uy[i]);
-                let vx = uxx[i] - mx * mx;
-                let vy = uyy[i] - my * my;
-                let vxy = uxy[i] - mx * my;
-                let num = (2.0 * mx * my + c1) * (2.0 * vxy + c2);
-                let den = (mx * mx + my * my + c1) * (vx + vy + c2);
-                *sum += num / den;
+            for r in 0..(r1 - r0) {
+                acc.iter_mut().for_each(|a| a[..sw].fill(0.0));
+                for (k, w) in kernel.iter().enumerate() {
+                    let row = (r + k) * STRIP_COLS..(r + k) * STRIP_COLS + sw;
+                    for (a, hm) in acc.iter_mut().zip(h.iter()) {
+                        for (av, hv) in a[..sw].iter_mut().zip(&hm[row.clone()]) {
+                            *av += w * hv;
+                        }
+                    }
+                }
+                let [ux, uy, uxx, uyy, uxy] = &acc;
+                for i in 0..sw {
+                    let (mx, my) = (ux[i], uy[i]);
+                    let vx = uxx[i] - mx * mx;
+                    let vy = uyy[i] - my * my;
+                    let vxy = uxy[i] - mx * my;
+                    let num = (2.0 * mx * my + c1) * (2.0 * vxy + c2);
+                    let den = (mx * mx + my * my + c1) * (vx + vy + c2);
+                    *sum += num / den;
+                }
             }
         }
     }
@@ -632,6 +647,24 @@ mod tests {
             y0: 1,
             x1: 21,
             y1: 127,
+        };
+        let fast = ssim_in_box(&a, &b, w, h, bbox).unwrap();
+        let slow = ssim_naive(&a, &b, w, bbox);
+        assert!((fast - slow).abs() < 1e-12, "{fast} vs {slow}");
+    }
+
+    #[test]
+    fn tiled_matches_naive_on_wide_box() {
+        // Wider than two tiles and not a multiple of one, so tile seams and a narrow last tile are
+        // exercised (the box's 150 − 10 = 140 output columns: 64 + 64 + 12).
+        let (w, h) = (157, 70);
+        let a = hashed_image(w, h, 9);
+        let b = blended_image(&hashed_image(w, h, 10), w, h);
+        let bbox = BoundingBox {
+            x0: 4,
+            y0: 3,
+            x1: 154,
+            y1: 66,
         };
         let fast = ssim_in_box(&a, &b, w, h, bbox).unwrap();
         let slow = ssim_naive(&a, &b, w, bbox);

@@ -144,7 +144,43 @@ pub fn scatter_to_vertices<R, F, A: VertexSum>(
     }
 }
 
-/// Adds the chunk buffers of `chunks` (concatenated in `buffer`) into `acc`, in chunk order for every vertex.
+/// One chunk's entries that fall in one merge block: the block, and the entries' range in the batch's
+/// concatenated tables (and buffers).
+#[derive(Debug, Clone, Copy)]
+struct BlockRun {
+    block: usize,
+    entries: (usize, usize),
+}
+
+/// The runs of `chunks`' tables, block by block and, within a block, in chunk order. A chunk's table is
+/// sorted, so its entries in one block are contiguous; it touches a few blocks (its pixels' triangles are
+/// neighbours, and a subdivided mesh's vertices of one region sit in a few id ranges), so this is linear in
+/// the tables' length, where searching every block for every chunk's entries is not.
+fn block_runs(view: &ViewSamples, chunks: Range<usize>) -> Vec<BlockRun> {
+    let base = view.chunk_start[chunks.start];
+    let mut runs = Vec::new();
+    for c in chunks {
+        let ids = view.chunk_table(c);
+        let start = view.chunk_start[c] - base;
+        let mut i = 0;
+        while i < ids.len() {
+            let block = ids[i] as usize / MERGE_BLOCK;
+            let end = ((block + 1) * MERGE_BLOCK).min(u32::MAX as usize) as u32;
+            let j = i + ids[i..].partition_point(|&v| v < end);
+            runs.push(BlockRun {
+                block,
+                entries: (start + i, start + j),
+            });
+            i = j;
+        }
+    }
+    // Stable: within a block the runs stay in chunk order.
+    runs.sort_by_key(|r| r.block);
+    runs
+}
+
+/// Adds the chunk buffers of `chunks` (concatenated in `buffer`) into `acc`, in chunk order for every vertex:
+/// in parallel over the merge blocks the chunks touch.
 fn merge_batch<A: VertexSum>(
     view: &ViewSamples,
     chunks: Range<usize>,
@@ -152,18 +188,17 @@ fn merge_batch<A: VertexSum>(
     acc: &mut [A],
 ) {
     let base = view.chunk_start[chunks.start];
+    let ids = &view.chunk_vertices[base..view.chunk_start[chunks.end]];
+    let runs = block_runs(view, chunks);
     acc.par_chunks_mut(MERGE_BLOCK)
         .enumerate()
         .for_each(|(b, block)| {
-            let lo = (b * MERGE_BLOCK) as u32;
-            let hi = lo + block.len() as u32;
-            for c in chunks.clone() {
-                let start = view.chunk_start[c];
-                let ids = view.chunk_table(c);
-                let i0 = ids.partition_point(|&v| v < lo);
-                let i1 = i0 + ids[i0..].partition_point(|&v| v < hi);
+            let lo = b * MERGE_BLOCK;
+            let first = runs.partition_point(|r| r.block < b);
+            for run in runs[first..].iter().take_while(|r| r.block == b) {
+                let (i0, i1) = run.entries;
                 for i in i0..i1 {
-                    block[(ids[i] - lo) as usize].add_partial(&buffer[start - base + i]);
+                    block[ids[i] as usize - lo].add_partial(&buffer[i]);
                 }
             }
         });

@@ -29,7 +29,7 @@ use crate::energy::{EnergyTerms, Problem};
 use crate::model::render3;
 use crate::model::widen;
 use crate::reduce::{scatter_to_vertices, VertexSum};
-use crate::samples::{view_direction, ViewSamples};
+use crate::samples::{view_direction, ViewSamples, SAMPLE_CHUNK};
 
 /// The least cosine between a vertex's normal and its direction to the camera for a view to enter the
 /// chromaticity estimate (60° off the normal at most).
@@ -395,6 +395,7 @@ pub(crate) fn blur_over_samples_into(
     }
     // Blur only the samples' bounding box: the pixels outside it carry value and weight 0, so the
     // result inside is the same as over the whole image (and a face is a fraction of the frame).
+    let t0 = std::time::Instant::now();
     let crop = SampleBox::of(view);
     let BlurBuffers { value, weight, tmp } = buffers;
     for buf in [&mut *value, &mut *weight] {
@@ -405,7 +406,9 @@ pub(crate) fn blur_over_samples_into(
         value[i] = values[s];
         weight[i] = 1.0;
     });
+    let t1 = std::time::Instant::now();
     masked_blur(crop.width, crop.height, value, weight, sigma, tmp);
+    let t2 = std::time::Instant::now();
     out.clear();
     out.resize(view.len(), 0.0);
     out.par_chunks_mut(BLUR_GATHER_CHUNK)
@@ -413,6 +416,13 @@ pub(crate) fn blur_over_samples_into(
         .for_each(|(out, pixels)| {
             crop.for_each_index(pixels, |s, i| out[s] = value[i] / weight[i].max(1e-12));
         });
+    tracing::trace!(
+        scatter_s = (t1 - t0).as_secs_f64(),
+        blur_s = (t2 - t1).as_secs_f64(),
+        gather_s = t2.elapsed().as_secs_f64(),
+        pixels = crop.width * crop.height,
+        "blur over samples"
+    );
 }
 
 /// Samples per parallel task when the blurred values are read back.
@@ -502,6 +512,17 @@ struct RoundBuffers {
     /// The Huber weight of each sample's residual `I − D − g C` (for the next diffuse).
     weight: Vec<f32>,
     blur: BlurBuffers,
+    /// Seconds spent in each step of the rounds, over every view and round (debug-level timings).
+    seconds: StepSeconds,
+}
+
+/// Seconds spent in each step of the rounds (logged at debug level).
+#[derive(Debug, Default, Clone, Copy)]
+struct StepSeconds {
+    residual: f64,
+    blur: f64,
+    weights: f64,
+    sums: f64,
 }
 
 /// Samples per chunk of the view's sums of the loss and of `g`: fixed, so that they are added in the
@@ -526,6 +547,42 @@ struct ViewShare {
     g_sum: f64,
 }
 
+/// Each sample's residual `I − D` (as [`render3`] renders `D`) and its component along `chroma`, chunk by
+/// chunk: a chunk first gathers the diffuse of the vertices in its table (sorted ids, so the reads of the
+/// fine mesh's diffuse run forward through memory instead of jumping three times a sample), then its
+/// samples read their corners from that small copy. The values are those of [`render3`] bit for bit.
+fn residuals_into(
+    view: &ViewSamples,
+    diffuse: &[[f32; 3]],
+    chroma: [f64; 3],
+    residual: &mut Vec<[f32; 3]>,
+    along: &mut Vec<f32>,
+) {
+    residual.resize(view.len(), [0.0; 3]);
+    along.resize(view.len(), 0.0);
+    residual
+        .par_chunks_mut(SAMPLE_CHUNK)
+        .zip(along.par_chunks_mut(SAMPLE_CHUNK))
+        .enumerate()
+        .for_each_init(Vec::new, |local: &mut Vec<[f32; 3]>, (c, (res, alo))| {
+            local.clear();
+            local.extend(view.chunk_table(c).iter().map(|&v| diffuse[v as usize]));
+            for ((r, a), s) in res.iter_mut().zip(alo.iter_mut()).zip(view.chunk_range(c)) {
+                let i = view.rgb(s).map(f64::from);
+                let w = view.weights(s);
+                let mut dd = [0.0f64; 3];
+                for (t, &l) in view.corner[s].iter().enumerate() {
+                    let d = local[l as usize];
+                    for k in 0..3 {
+                        dd[k] += w[t] * f64::from(d[k]);
+                    }
+                }
+                *r = [0, 1, 2].map(|k| (i[k] - dd[k]) as f32);
+                *a = (0..3).map(|k| f64::from(r[k]) * chroma[k]).sum::<f64>() as f32;
+            }
+        });
+}
+
 /// One round of `view` at `diffuse` into `buf` (`g` and the weights): the residual `I − D` is rendered once
 /// and gives `g`, the weights and the loss (the diffuse update then needs no rendering: it averages `I − g C`).
 fn view_round(
@@ -535,20 +592,9 @@ fn view_round(
     settings: &RobustSettings,
     buf: &mut RoundBuffers,
 ) -> ViewShare {
-    (0..view.len())
-        .into_par_iter()
-        .with_min_len(4096)
-        .map(|s| {
-            let i = view.rgb(s).map(f64::from);
-            let dd = render3(view, s, diffuse);
-            [0, 1, 2].map(|k| (i[k] - dd[k]) as f32)
-        })
-        .collect_into_vec(&mut buf.residual);
-    buf.residual
-        .par_iter()
-        .with_min_len(4096)
-        .map(|r| (0..3).map(|k| f64::from(r[k]) * chroma[k]).sum::<f64>() as f32)
-        .collect_into_vec(&mut buf.along);
+    let t0 = std::time::Instant::now();
+    residuals_into(view, diffuse, chroma, &mut buf.residual, &mut buf.along);
+    let t1 = std::time::Instant::now();
     blur_over_samples_into(
         view,
         &buf.along,
@@ -558,6 +604,7 @@ fn view_round(
     );
     // The non-negative garrote of the L1 prior's support: zero below μ like the soft threshold, but
     // `a − μ²/a` above it, so a clear highlight is removed whole instead of being shrunk by μ everywhere.
+    let t2 = std::time::Instant::now();
     let mu = settings.prior;
     buf.g.par_iter_mut().with_min_len(4096).for_each(|a| {
         let x = f64::from(*a);
@@ -590,6 +637,10 @@ fn view_round(
     let (loss, g_sum) = shares
         .iter()
         .fold((0.0, 0.0), |(l, g), s| (l + s[0], g + s[1]));
+    let t3 = std::time::Instant::now();
+    buf.seconds.residual += (t1 - t0).as_secs_f64();
+    buf.seconds.blur += (t2 - t1).as_secs_f64();
+    buf.seconds.weights += (t3 - t2).as_secs_f64();
     ViewShare { loss, g_sum }
 }
 
@@ -685,6 +736,7 @@ pub fn robust_separation(
                 pass.loss += share.loss;
                 pass.g_sum += share.g_sum;
                 if next {
+                    let t = std::time::Instant::now();
                     let (g, weight) = (&buf.g, &buf.weight);
                     add_view_to_vertices(view, &mut scratch, &mut pass.sums, |s| {
                         let i = view.rgb(s).map(f64::from);
@@ -694,6 +746,7 @@ pub fn robust_separation(
                             f64::from(weight[s]),
                         )
                     });
+                    buf.seconds.sums += t.elapsed().as_secs_f64();
                 }
                 if keep_g {
                     pass.g.push(buf.g.clone());
@@ -725,6 +778,14 @@ pub fn robust_separation(
     let terms = terms_of(&pass);
     on_round(rounds, &terms);
     history.push(terms);
+    drop(pass_at);
+    tracing::debug!(
+        residual_s = buf.seconds.residual,
+        blur_s = buf.seconds.blur,
+        weights_s = buf.seconds.weights,
+        sums_s = buf.seconds.sums,
+        "robust rounds' steps"
+    );
     let g = pass.g;
     RobustResult {
         diffuse,
