@@ -19,6 +19,7 @@ use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::Path;
 
 use image::{DynamicImage, ImageBuffer, ImageFormat, ImageReader, Limits};
+use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::srgb::{srgb16_from_linear, srgb8_from_linear, unit_to_code};
@@ -709,103 +710,132 @@ pub fn write_exr(path: impl AsRef<Path>, image: &RgbImage) -> Result<()> {
     write_exr_channels(path, image, false, 3)
 }
 
-/// Writes an EXR with 1 (`Y`), 3 (`RGB`) or 4 (`RGBA`, alpha 1) channels, as `f32` or half float.
-fn write_exr_channels(path: &Path, image: &RgbImage, half: bool, channels: u8) -> Result<()> {
-    use exr::prelude::{
-        f16, Encoding as ExrEncoding, Image, SpecificChannels, Vec2, WritableImage,
-    };
+/// Scan lines an EXR writer compresses side by side before writing them (about 18 MB of raw lines at 6000
+/// pixels of 32-bit RGB: the whole file is never held twice).
+const EXR_BATCH_LINES: usize = 256;
 
-    let size = (image.width as usize, image.height as usize);
-    let width = image.width as usize;
-    let pixel = move |Vec2(x, y): Vec2<usize>| {
-        let i = 3 * (y * width + x);
-        [image.data[i], image.data[i + 1], image.data[i + 2]]
-    };
+/// The EXR header `exr`'s own image writer makes for a `size` image of `names` channels (given sorted, as the
+/// file lists them) of `sample` type: scan lines in increasing order, run-length compression, the display
+/// window the data window.
+fn exr_header(
+    size: exr::math::Vec2<usize>,
+    names: &[&str],
+    sample: exr::meta::attribute::SampleType,
+) -> exr::meta::header::Header {
+    use exr::meta::attribute::{ChannelDescription, ChannelList, IntegerBounds, Text};
+    use exr::meta::header::{ImageAttributes, LayerAttributes};
+    use exr::meta::BlockDescription;
+
+    let channels = names
+        .iter()
+        .map(|n| ChannelDescription::named(Text::new_or_panic(n), sample))
+        .collect();
+    let compression = exr::compression::Compression::RLE;
+    let blocks = BlockDescription::ScanLines;
+    exr::meta::header::Header {
+        channels: ChannelList::new(channels),
+        compression,
+        blocks,
+        chunk_count: exr::meta::compute_chunk_count(compression, size, blocks),
+        line_order: exr::meta::attribute::LineOrder::Increasing,
+        layer_size: size,
+        shared_attributes: ImageAttributes::new(IntegerBounds::from_dimensions(size)),
+        own_attributes: LayerAttributes::default(),
+        deep: false,
+        deep_data_version: None,
+        max_samples_per_pixel: None,
+    }
+}
+
+/// Writes an EXR with 1 (`Y`), 3 (`RGB`) or 4 (`RGBA`, alpha 1) channels, as `f32` or half float.
+///
+/// Run-length on scan lines: lossless like ZIP, 2-3 times faster to write, and the zeros around the mesh
+/// (most of a full-resolution frame's specular and diffuse) compress as well; the files are about 10 %
+/// larger than ZIP's. Scan lines, not tiles, so that every EXR reader (COLMAP's FreeImage among them)
+/// takes the output images.
+///
+/// The lines go through `exr`'s block layer: each is laid out as the format stores it (every channel's
+/// samples in turn, channels in name order, native endian) straight from the image, then compressed by
+/// `exr` in parallel (rayon's pool, `--threads`) and written in order. The file is byte for byte the one
+/// `exr`'s image writer makes (a test holds it to that), at a fraction of the time: that writer calls a
+/// closure per pixel and compresses on one thread, a second a 24-Mpixel file.
+fn write_exr_channels(path: &Path, image: &RgbImage, half: bool, channels: u8) -> Result<()> {
+    use exr::block::chunk::Chunk;
+    use exr::block::writer::ChunksWriter;
+    use exr::block::{BlockIndex, UncompressedBlock};
+    use exr::math::Vec2;
+    use exr::meta::attribute::SampleType;
+    use exr::prelude::f16;
+
     let exr_error = |e: exr::error::Error| match e {
         exr::error::Error::Io(io) => Error::io(path, io),
         other => Error::image(path, format!("EXR: {other}")),
     };
-    // Run-length on scan lines: lossless like ZIP, 2-3 times faster to write, and the zeros around the mesh
-    // (most of a full-resolution frame's specular and diffuse) compress as well; the files are about 10 %
-    // larger than ZIP's. Scan lines, not tiles, so that every EXR reader (COLMAP's FreeImage among them)
-    // takes the output images.
-    let encoding = ExrEncoding {
-        compression: exr::prelude::Compression::RLE,
-        blocks: exr::prelude::Blocks::ScanLines,
-        line_order: exr::prelude::LineOrder::Increasing,
+    let (width, height) = (image.width as usize, image.height as usize);
+    let size = Vec2(width, height);
+    // Each file channel as a function of the pixel's RGB, in the file's (name) order.
+    type Channel = fn([f32; 3]) -> f32;
+    let (names, sources): (&[&str], &[Channel]) = match channels {
+        1 | 2 => (&["Y"], &[|p| (p[0] + p[1] + p[2]) / 3.0]),
+        4 => (
+            &["A", "B", "G", "R"],
+            &[|_| 1.0, |p| p[2], |p| p[1], |p| p[0]],
+        ),
+        _ => (&["B", "G", "R"], &[|p| p[2], |p| p[1], |p| p[0]]),
     };
-    let result = match (channels, half) {
-        (1 | 2, false) => Image::from_encoded_channels(
-            size,
-            encoding,
-            SpecificChannels::build()
-                .with_channel("Y")
-                .with_pixel_fn(|p| {
-                    let [r, g, b] = pixel(p);
-                    ((r + g + b) / 3.0,)
-                }),
-        )
-        .write()
-        .to_file(path),
-        (1 | 2, true) => Image::from_encoded_channels(
-            size,
-            encoding,
-            SpecificChannels::build()
-                .with_channel("Y")
-                .with_pixel_fn(|p| {
-                    let [r, g, b] = pixel(p);
-                    (f16::from_f32((r + g + b) / 3.0),)
-                }),
-        )
-        .write()
-        .to_file(path),
-        (4, false) => Image::from_encoded_channels(
-            size,
-            encoding,
-            SpecificChannels::rgba(|p| {
-                let [r, g, b] = pixel(p);
-                (r, g, b, 1.0f32)
-            }),
-        )
-        .write()
-        .to_file(path),
-        (4, true) => Image::from_encoded_channels(
-            size,
-            encoding,
-            SpecificChannels::rgba(|p| {
-                let [r, g, b] = pixel(p);
-                (
-                    f16::from_f32(r),
-                    f16::from_f32(g),
-                    f16::from_f32(b),
-                    f16::ONE,
-                )
-            }),
-        )
-        .write()
-        .to_file(path),
-        (_, false) => Image::from_encoded_channels(
-            size,
-            encoding,
-            SpecificChannels::rgb(|p| {
-                let [r, g, b] = pixel(p);
-                (r, g, b)
-            }),
-        )
-        .write()
-        .to_file(path),
-        (_, true) => Image::from_encoded_channels(
-            size,
-            encoding,
-            SpecificChannels::rgb(|p| {
-                let [r, g, b] = pixel(p);
-                (f16::from_f32(r), f16::from_f32(g), f16::from_f32(b))
-            }),
-        )
-        .write()
-        .to_file(path),
+    let sample = if half {
+        SampleType::F16
+    } else {
+        SampleType::F32
     };
-    result.map_err(exr_error)
+    let header = exr_header(size, names, sample);
+    let line_bytes = |y: usize| -> Vec<u8> {
+        let row = &image.data[3 * y * width..3 * (y + 1) * width];
+        let mut bytes = Vec::with_capacity(width * names.len() * if half { 2 } else { 4 });
+        for source in sources {
+            for p in row.chunks_exact(3) {
+                let v = source([p[0], p[1], p[2]]);
+                if half {
+                    bytes.extend_from_slice(&f16::from_f32(v).to_ne_bytes());
+                } else {
+                    bytes.extend_from_slice(&v.to_ne_bytes());
+                }
+            }
+        }
+        bytes
+    };
+    let file = File::create(path).map_err(|e| Error::io(path, e))?;
+    exr::block::write(
+        BufWriter::new(file),
+        std::iter::once(header).collect(),
+        true,
+        |meta, writer| {
+            for first in (0..height).step_by(EXR_BATCH_LINES) {
+                let lines = first..(first + EXR_BATCH_LINES).min(height);
+                let chunks: Vec<exr::error::Result<Chunk>> = lines
+                    .clone()
+                    .into_par_iter()
+                    .map(|y| {
+                        let block = UncompressedBlock {
+                            index: BlockIndex {
+                                layer: 0,
+                                pixel_position: Vec2(0, y),
+                                pixel_size: Vec2(width, 1),
+                                level: Vec2(0, 0),
+                            },
+                            data: line_bytes(y),
+                        };
+                        block.compress_to_chunk(&meta.headers)
+                    })
+                    .collect();
+                for (y, chunk) in lines.zip(chunks) {
+                    writer.write_chunk(y, chunk?)?;
+                }
+            }
+            Ok(())
+        },
+    )
+    .map_err(exr_error)
 }
 
 /// An error unless `image` is `width x height`, the size its camera in the sparse model declares.
@@ -1063,6 +1093,124 @@ mod tests {
                     assert!((a - b).abs() <= tolerance, "depth {depth}: {a} vs {b}");
                 }
             }
+        }
+    }
+
+    /// The file `exr`'s own image writer makes of `image` (the reference the block-level writer is held to).
+    fn exr_by_the_image_writer(path: &Path, image: &RgbImage, half: bool, channels: u8) {
+        use exr::prelude::{
+            f16, Encoding as ExrEncoding, Image, SpecificChannels, Vec2, WritableImage,
+        };
+        let size = (image.width as usize, image.height as usize);
+        let width = image.width as usize;
+        let px = move |Vec2(x, y): Vec2<usize>| {
+            let i = 3 * (y * width + x);
+            [image.data[i], image.data[i + 1], image.data[i + 2]]
+        };
+        let encoding = ExrEncoding {
+            compression: exr::prelude::Compression::RLE,
+            blocks: exr::prelude::Blocks::ScanLines,
+            line_order: exr::prelude::LineOrder::Increasing,
+        };
+        let h = |v: f32| f16::from_f32(v);
+        match (channels, half) {
+            (1, false) => Image::from_encoded_channels(
+                size,
+                encoding,
+                SpecificChannels::build()
+                    .with_channel("Y")
+                    .with_pixel_fn(|p| {
+                        let [r, g, b] = px(p);
+                        ((r + g + b) / 3.0,)
+                    }),
+            )
+            .write()
+            .to_file(path),
+            (1, true) => Image::from_encoded_channels(
+                size,
+                encoding,
+                SpecificChannels::build()
+                    .with_channel("Y")
+                    .with_pixel_fn(|p| {
+                        let [r, g, b] = px(p);
+                        (h((r + g + b) / 3.0),)
+                    }),
+            )
+            .write()
+            .to_file(path),
+            (4, false) => Image::from_encoded_channels(
+                size,
+                encoding,
+                SpecificChannels::rgba(|p| {
+                    let [r, g, b] = px(p);
+                    (r, g, b, 1.0f32)
+                }),
+            )
+            .write()
+            .to_file(path),
+            (4, true) => Image::from_encoded_channels(
+                size,
+                encoding,
+                SpecificChannels::rgba(|p| {
+                    let [r, g, b] = px(p);
+                    (h(r), h(g), h(b), f16::ONE)
+                }),
+            )
+            .write()
+            .to_file(path),
+            (_, false) => Image::from_encoded_channels(
+                size,
+                encoding,
+                SpecificChannels::rgb(|p| {
+                    let [r, g, b] = px(p);
+                    (r, g, b)
+                }),
+            )
+            .write()
+            .to_file(path),
+            (_, true) => Image::from_encoded_channels(
+                size,
+                encoding,
+                SpecificChannels::rgb(|p| {
+                    let [r, g, b] = px(p);
+                    (h(r), h(g), h(b))
+                }),
+            )
+            .write()
+            .to_file(path),
+        }
+        .unwrap();
+    }
+
+    #[test]
+    fn exr_files_are_byte_for_byte_those_of_the_image_writer() {
+        let dir = tempfile::tempdir().unwrap();
+        // Taller than one batch of lines, with runs of zeros (which RLE packs) and of noise (which it
+        // leaves raw), negatives and values beyond half's range.
+        let (w, h) = (29u32, EXR_BATCH_LINES as u32 + 37);
+        let mut img = RgbImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let k = (x * 7919 + y * 104729) % 1009;
+                let v = if x < 9 { 0.0 } else { k as f32 / 1009.0 };
+                img.set(x, y, [v, 0.5 * v - 0.1, if k == 3 { 1e6 } else { v * v }]);
+            }
+        }
+        for (half, channels) in [
+            (false, 3u8),
+            (true, 3),
+            (false, 4),
+            (true, 4),
+            (false, 1),
+            (true, 1),
+        ] {
+            let (ours, theirs) = (dir.path().join("ours.exr"), dir.path().join("theirs.exr"));
+            write_exr_channels(&ours, &img, half, channels).unwrap();
+            exr_by_the_image_writer(&theirs, &img, half, channels);
+            assert!(
+                std::fs::read(&ours).unwrap() == std::fs::read(&theirs).unwrap(),
+                "{channels} channels, half {half}"
+            );
         }
     }
 

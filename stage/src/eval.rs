@@ -191,6 +191,7 @@ fn view_score(
         .map(|d| d.join(name))
         .filter(|p| p.is_file());
     let read_optional = |p: &Option<PathBuf>| p.as_deref().map(stored_values).transpose();
+    let t0 = std::time::Instant::now();
     let ((gt, pred), (mask, spec)) = rayon::join(
         || rayon::join(|| stored_image(&gt_path), || stored_image(&pred_path)),
         || rayon::join(|| read_optional(&mask_path), || read_optional(&spec_path)),
@@ -213,6 +214,7 @@ fn view_score(
     if let (Some(s), Some(p)) = (&spec, &spec_path) {
         same_size(s, &gt, p, &gt_path)?;
     }
+    let t1 = std::time::Instant::now();
     let (vm, leak) = rayon::join(
         || view_metrics(&pred.data, &gt.data, w, h, mask.as_deref()),
         || {
@@ -226,12 +228,20 @@ fn view_score(
         .with_context(|| format!("scoring {}", pred_path.display()))?
         .map(|l| 100.0 * l);
     drop((mask, spec));
+    let t2 = std::time::Instant::now();
     on_view(
         name,
         ScoredImages {
             pred: (pred, pred_info),
             gt: (gt, gt_info),
         },
+    );
+    tracing::debug!(
+        view = name,
+        decoded_s = (t1 - t0).as_secs_f64(),
+        scored_s = (t2 - t1).as_secs_f64(),
+        hook_s = t2.elapsed().as_secs_f64(),
+        "view scored"
     );
     Ok(ViewScore {
         name: name.to_string(),

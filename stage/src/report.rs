@@ -333,9 +333,10 @@ fn compared_pictures(
     let problems = &mut pics.problems;
     if let Some(gt) = gt {
         let err = match (&pred, &gt) {
-            (Ok((p, _)), Ok((g, _))) => pictures::error_map_from_pair(p, g)
-                .context("prediction and ground truth differ in size")
-                .map(|map| pictures::thumbnail_from_image(&map, pictures::THUMB_WIDTH)),
+            (Ok((p, _)), Ok((g, _))) => {
+                pictures::error_thumbnail_from_pair(p, g, pictures::THUMB_WIDTH)
+                    .context("prediction and ground truth differ in size")
+            }
             (Err(e), _) | (_, Err(e)) => Err(anyhow::anyhow!("{e:#}")),
         };
         pics.error = put_thumbnail(assets, index, "error", err, problems);

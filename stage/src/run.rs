@@ -533,8 +533,10 @@ fn write_view(
     } = vs;
     let (clean, spec_files) = rayon::join(
         || -> Result<()> {
+            let t0 = std::time::Instant::now();
             let clean = rgb_image(w, h, highlight_free);
             write_image(out.file(&format!("{images_rel}/{name}"))?, &clean, info)?;
+            let t1 = std::time::Instant::now();
             let thumbs = ViewThumbnails {
                 input,
                 clean: &clean,
@@ -549,16 +551,32 @@ fn write_view(
                 tracing::warn!("{name}: the report page's thumbnails were not written: {e:#}");
             }
             drop(clean);
+            let t2 = std::time::Instant::now();
             let diffuse = rgb_image(w, h, diffuse);
             write_exr(
                 out.file(&format!("hlr/diffuse-linear/{name}.exr"))?,
                 &diffuse,
             )?;
+            tracing::debug!(
+                view = name,
+                clean_s = (t1 - t0).as_secs_f64(),
+                thumbnails_s = (t2 - t1).as_secs_f64(),
+                diffuse_exr_s = t2.elapsed().as_secs_f64(),
+                "view's clean image, thumbnails and diffuse EXR written"
+            );
             Ok(())
         },
         || -> Result<()> {
+            let t0 = std::time::Instant::now();
             write_image(out.file(&format!("hlr/specular/{name}"))?, &spec, info)?;
+            let t1 = std::time::Instant::now();
             write_exr(out.file(&format!("hlr/specular-linear/{name}.exr"))?, &spec)?;
+            tracing::debug!(
+                view = name,
+                specular_s = (t1 - t0).as_secs_f64(),
+                specular_exr_s = t1.elapsed().as_secs_f64(),
+                "view's specular image and EXR written"
+            );
             Ok(())
         },
     );

@@ -57,8 +57,11 @@ pub fn linear_from_stored(
         _ => None,
     };
     match table {
+        // `+ 0.5` and truncation, not `round()`: the value is within an ulp of a whole code, so both give
+        // it, and `round()` is a call into libm per value on x86-64's baseline (no SSE4.1), a third of
+        // the page's time at 24 Mpixel.
         Some((table, full)) => img.data.par_iter_mut().for_each(|v| {
-            let code = (v.clamp(0.0, 1.0) * full).round() as usize;
+            let code = (v.clamp(0.0, 1.0) * full + 0.5) as usize;
             *v = table[code.min(table.len() - 1)];
         }),
         None => img.data.par_iter_mut().for_each(|v| {
@@ -109,7 +112,7 @@ pub fn thumbnail_from_image(img: &RgbImage, width: u32) -> RgbImage {
 pub fn thumbnail_from_pixels(
     source_width: u32,
     source_height: u32,
-    pixel: impl Fn(usize) -> [f32; 3],
+    pixel: impl Fn(usize) -> [f32; 3] + Sync,
     width: u32,
 ) -> RgbImage {
     let (sw, sh) = (source_width.max(1) as usize, source_height.max(1) as usize);
@@ -119,27 +122,30 @@ pub fn thumbnail_from_pixels(
     if source_width == 0 || source_height == 0 {
         return out;
     }
-    for y in 0..h {
-        let y0 = y * sh / h;
-        let y1 = ((y + 1) * sh / h).max(y0 + 1).min(sh);
-        for x in 0..w {
-            let x0 = x * sw / w;
-            let x1 = ((x + 1) * sw / w).max(x0 + 1).min(sw);
-            let mut sum = [0.0f64; 3];
-            for yy in y0..y1 {
-                for xx in x0..x1 {
-                    for (s, v) in sum.iter_mut().zip(pixel(yy * sw + xx)) {
-                        *s += v as f64;
+    // Rows in parallel: a 24-Mpixel source is a fifth of a second a thumbnail on one core.
+    out.data
+        .par_chunks_mut(3 * w)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let y0 = y * sh / h;
+            let y1 = ((y + 1) * sh / h).max(y0 + 1).min(sh);
+            for x in 0..w {
+                let x0 = x * sw / w;
+                let x1 = ((x + 1) * sw / w).max(x0 + 1).min(sw);
+                let mut sum = [0.0f64; 3];
+                for yy in y0..y1 {
+                    for xx in x0..x1 {
+                        for (s, v) in sum.iter_mut().zip(pixel(yy * sw + xx)) {
+                            *s += v as f64;
+                        }
                     }
                 }
+                let n = ((y1 - y0) * (x1 - x0)) as f64;
+                for (d, s) in row[3 * x..3 * x + 3].iter_mut().zip(sum) {
+                    *d = (s / n) as f32;
+                }
             }
-            let n = ((y1 - y0) * (x1 - x0)) as f64;
-            let o = (y * w + x) * 3;
-            for (d, s) in out.data[o..o + 3].iter_mut().zip(sum) {
-                *d = (s / n) as f32;
-            }
-        }
-    }
+        });
     out
 }
 
@@ -163,23 +169,29 @@ pub fn heat_colour(t: f32) -> [f32; 3] {
     [0, 1, 2].map(|c| STOPS[i][c] + f * (STOPS[i + 1][c] - STOPS[i][c]))
 }
 
-/// The heat map of `|pred − gt|` (mean over channels of stored values), full scale at [`ERROR_FULL_SCALE`].
-/// `None` when the sizes differ.
-pub fn error_map_from_pair(pred: &RgbImage, gt: &RgbImage) -> Option<RgbImage> {
-    if (pred.width, pred.height) != (gt.width, gt.height) || pred.data.len() != gt.data.len() {
+/// The heat colour of one pixel's error `|pred − gt|` (mean over channels of stored values), full scale at
+/// [`ERROR_FULL_SCALE`].
+fn error_heat(p: [f32; 3], g: [f32; 3]) -> [f32; 3] {
+    let e = ((p[0] - g[0]).abs() + (p[1] - g[1]).abs() + (p[2] - g[2]).abs()) / 3.0;
+    heat_colour(e / ERROR_FULL_SCALE)
+}
+
+/// The thumbnail, `width` pixels wide, of the heat map of `|pred − gt|` ([`thumbnail_from_image`] of the
+/// full-size map, made without it: a 24-Mpixel map is 288 MB). `None` when the sizes differ.
+pub fn error_thumbnail_from_pair(pred: &RgbImage, gt: &RgbImage, width: u32) -> Option<RgbImage> {
+    if (pred.width, pred.height) != (gt.width, gt.height)
+        || pred.data.len() != gt.data.len()
+        || pred.data.len() < pred.pixel_count() * 3
+    {
         return None;
     }
-    let mut out = RgbImage::new(pred.width, pred.height);
-    for ((p, g), o) in pred
-        .data
-        .chunks_exact(3)
-        .zip(gt.data.chunks_exact(3))
-        .zip(out.data.chunks_exact_mut(3))
-    {
-        let e = ((p[0] - g[0]).abs() + (p[1] - g[1]).abs() + (p[2] - g[2]).abs()) / 3.0;
-        o.copy_from_slice(&heat_colour(e / ERROR_FULL_SCALE));
-    }
-    Some(out)
+    let at = |img: &RgbImage, p: usize| [img.data[3 * p], img.data[3 * p + 1], img.data[3 * p + 2]];
+    Some(thumbnail_from_pixels(
+        pred.width,
+        pred.height,
+        |p| error_heat(at(pred, p), at(gt, p)),
+        width,
+    ))
 }
 
 /// The display colour of a light chromaticity: scaled so its largest channel is 1, then sRGB-encoded.
@@ -426,9 +438,9 @@ mod tests {
             linear_from_stored(img.clone(), &png8, true).get(0, 0),
             [128.0 / 255.0, 0.0, 1.0]
         );
-        // Every 8-bit code and every 257th 16-bit code as the file reader gives them (code / full scale):
+        // Every 8-bit and every 16-bit code as the file reader gives them (code / full scale):
         // the light of the sRGB formula, bit for bit.
-        for (depth, full, step) in [(8u8, 255u32, 1usize), (16, 65535, 257)] {
+        for (depth, full, step) in [(8u8, 255u32, 1usize), (16, 65535, 1)] {
             let codes: Vec<u32> = (0..=full).step_by(step).collect();
             let mut all = RgbImage::new(codes.len() as u32, 1);
             for (x, &c) in codes.iter().enumerate() {
@@ -475,14 +487,33 @@ mod tests {
     }
 
     #[test]
-    fn error_map_is_dark_where_equal_and_refuses_other_sizes() {
-        let a = RgbImage::new(3, 2);
-        let mut b = RgbImage::new(3, 2);
-        b.set(2, 1, [1.0, 1.0, 1.0]);
-        let m = error_map_from_pair(&a, &b).unwrap();
-        assert_eq!(m.get(0, 0), heat_colour(0.0));
-        assert_eq!(m.get(2, 1), heat_colour(1.0));
-        assert!(error_map_from_pair(&a, &RgbImage::new(2, 3)).is_none());
+    fn error_thumbnail_is_the_thumbnail_of_the_full_heat_map() {
+        let (w, h) = (37u32, 23u32);
+        let mut a = RgbImage::new(w, h);
+        let mut b = RgbImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                let v = ((x * 7 + y * 13) % 17) as f32 / 16.0;
+                a.set(x, y, [v, 0.5 * v, 0.1]);
+                b.set(x, y, [0.9 * v, 0.5 * v + 0.02 * (x % 3) as f32, 0.1]);
+            }
+        }
+        let mut full = RgbImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                full.set(x, y, error_heat(a.get(x, y), b.get(x, y)));
+            }
+        }
+        for width in [5, 10, 37, 50] {
+            let want = thumbnail_from_image(&full, width);
+            let got = error_thumbnail_from_pair(&a, &b, width).unwrap();
+            assert_eq!((got.width, got.height), (want.width, want.height));
+            assert_eq!(got.data, want.data, "width {width}");
+        }
+        // Equal pixels are dark, a full-scale error is the ramp's top; other sizes are refused.
+        assert_eq!(error_heat([0.2; 3], [0.2; 3]), heat_colour(0.0));
+        assert_eq!(error_heat([0.0; 3], [1.0; 3]), heat_colour(1.0));
+        assert!(error_thumbnail_from_pair(&a, &RgbImage::new(2, 3), 5).is_none());
     }
 
     #[test]
