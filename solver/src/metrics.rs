@@ -332,9 +332,29 @@ pub fn ssim_in_box(
 /// not, and the vertical pass then waits on the shared cache.
 const STRIP_COLS: usize = 64;
 
+/// `Σ_k kernel[k] · line(k)` for the symmetric 11-tap kernel, pairing the taps that share a weight
+/// (`kernel[k] = kernel[10 − k]`): six products instead of eleven, into `out` (`line(k)` the source shifted
+/// by `k`, as long as `out`).
+#[inline(always)]
+fn symmetric_taps_into<'a>(
+    out: &mut [f64],
+    kernel: &[f64; SSIM_WINDOW],
+    line: impl Fn(usize) -> &'a [f64],
+) {
+    let centre = line(SSIM_RADIUS);
+    for (o, &c) in out.iter_mut().zip(centre) {
+        *o = kernel[SSIM_RADIUS] * c;
+    }
+    for k in 0..SSIM_RADIUS {
+        let (a, b, w) = (line(k), line(2 * SSIM_RADIUS - k), kernel[k]);
+        for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
+            *o += w * (x + y);
+        }
+    }
+}
+
 /// Sum of the SSIM map per channel over output rows `r0..r1` (relative to the cropped map), in tiles of
-/// [`STRIP_COLS`] columns. Each map value is the same bit for bit whatever the tiling (every filter adds its
-/// taps in tap order, from 0); only the order in which they are summed differs.
+/// [`STRIP_COLS`] columns; the Gaussian's symmetric taps are paired (see [`symmetric_taps_into`]).
 fn ssim_band_sums(
     pred: &[f32],
     gt: &[f32],
@@ -350,8 +370,8 @@ fn ssim_band_sums(
     let in_rows = r1 - r0 + 2 * SSIM_RADIUS;
     // Horizontally filtered moments of the tile's input rows: x, y, xx, yy, xy, `STRIP_COLS` a row.
     let mut h: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; in_rows * STRIP_COLS]);
-    let mut line_x = vec![0.0f64; STRIP_COLS + 2 * SSIM_RADIUS];
-    let mut line_y = vec![0.0f64; STRIP_COLS + 2 * SSIM_RADIUS];
+    // One input row of the tile and its products: x, y, xx, yy, xy.
+    let mut lines: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; STRIP_COLS + 2 * SSIM_RADIUS]);
     let mut acc: [Vec<f64>; 5] = std::array::from_fn(|_| vec![0.0; STRIP_COLS]);
     let mut sums = [0.0f64; 3];
     for (c, sum) in sums.iter_mut().enumerate() {
@@ -361,44 +381,28 @@ fn ssim_band_sums(
             for r in 0..in_rows {
                 let y = bbox.y0 + r0 + r;
                 let base = y * width + bbox.x0 + s0;
-                for (i, (lx, ly)) in line_x[..span]
-                    .iter_mut()
-                    .zip(line_y[..span].iter_mut())
-                    .enumerate()
-                {
-                    *lx = f64::from(pred[(base + i) * 3 + c]);
-                    *ly = f64::from(gt[(base + i) * 3 + c]);
+                let [lx, ly, lxx, lyy, lxy] = &mut lines;
+                for i in 0..span {
+                    let (a, b) = (
+                        f64::from(pred[(base + i) * 3 + c]),
+                        f64::from(gt[(base + i) * 3 + c]),
+                    );
+                    lx[i] = a;
+                    ly[i] = b;
+                    lxx[i] = a * a;
+                    lyy[i] = b * b;
+                    lxy[i] = a * b;
                 }
                 let row = r * STRIP_COLS..r * STRIP_COLS + sw;
-                let [hx, hy, hxx, hyy, hxy] = &mut h;
-                let (hx, hy) = (&mut hx[row.clone()], &mut hy[row.clone()]);
-                let (hxx, hyy, hxy) = (&mut hxx[row.clone()], &mut hyy[row.clone()], &mut hxy[row]);
-                for out in [&mut *hx, &mut *hy, &mut *hxx, &mut *hyy, &mut *hxy] {
-                    out.fill(0.0);
-                }
-                // Tap by tap across the tile's row, so the loop over pixels vectorises; each pixel still
-                // adds its taps in tap order.
-                for (k, &w) in kernel.iter().enumerate() {
-                    let (lx, ly) = (&line_x[k..k + sw], &line_y[k..k + sw]);
-                    for i in 0..sw {
-                        let (a, b) = (lx[i], ly[i]);
-                        hx[i] += w * a;
-                        hy[i] += w * b;
-                        hxx[i] += w * a * a;
-                        hyy[i] += w * b * b;
-                        hxy[i] += w * a * b;
-                    }
+                for (hm, line) in h.iter_mut().zip(&lines) {
+                    symmetric_taps_into(&mut hm[row.clone()], kernel, |k| &line[k..k + sw]);
                 }
             }
             for r in 0..(r1 - r0) {
-                acc.iter_mut().for_each(|a| a[..sw].fill(0.0));
-                for (k, w) in kernel.iter().enumerate() {
-                    let row = (r + k) * STRIP_COLS..(r + k) * STRIP_COLS + sw;
-                    for (a, hm) in acc.iter_mut().zip(h.iter()) {
-                        for (av, hv) in a[..sw].iter_mut().zip(&hm[row.clone()]) {
-                            *av += w * hv;
-                        }
-                    }
+                for (a, hm) in acc.iter_mut().zip(&h) {
+                    symmetric_taps_into(&mut a[..sw], kernel, |k| {
+                        &hm[(r + k) * STRIP_COLS..(r + k) * STRIP_COLS + sw]
+                    });
                 }
                 let [ux, uy, uxx, uyy, uxy] = &acc;
                 for i in 0..sw {
@@ -456,28 +460,43 @@ pub fn specular_leak(
     if let Some(m) = mask {
         check_mask(m, width, height)?;
     }
-    let mut candidates: Vec<(f32, usize)> = (0..width * height)
-        .filter(|&p| mask.is_none_or(|m| m[p]))
-        .map(|p| {
-            let s = &gt_specular[p * 3..p * 3 + 3];
-            ((s[0] + s[1] + s[2]) / 3.0, p)
-        })
+    let strength = |p: usize| {
+        let s = &gt_specular[p * 3..p * 3 + 3];
+        (s[0] + s[1] + s[2]) / 3.0
+    };
+    let inside = |p: &usize| mask.is_none_or(|m| m[*p]);
+    let mut values: Vec<f32> = (0..width * height)
+        .into_par_iter()
+        .filter(inside)
+        .map(strength)
         .collect();
-    if candidates.is_empty() {
+    if values.is_empty() {
         return Err(MetricsError::EmptyMask);
     }
-    let take = ((candidates.len() as f64 * SPECULAR_LEAK_FRACTION).ceil() as usize)
-        .clamp(1, candidates.len());
-    // Strongest first; values are finite (checked), so total_cmp is the plain order.
-    candidates.select_nth_unstable_by(take - 1, |a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-    let mut sum = 0.0f64;
-    for &(_, p) in &candidates[..take] {
-        for c in 0..3 {
-            let excess = f64::from(pred[p * 3 + c]) - f64::from(gt_diffuse[p * 3 + c]);
-            sum += excess.max(0.0);
-        }
-    }
-    Ok(sum / (take * 3) as f64)
+    let take =
+        ((values.len() as f64 * SPECULAR_LEAK_FRACTION).ceil() as usize).clamp(1, values.len());
+    // The `take`-th strongest value: every pixel above it is taken, and of those equal to it the first in
+    // pixel order, as many as make `take`. Values are finite (checked), so total_cmp is the plain order.
+    let (_, &mut threshold, _) = values.select_nth_unstable_by(take - 1, |a, b| b.total_cmp(a));
+    drop(values);
+    let excess = |p: usize| -> f64 {
+        (0..3)
+            .map(|c| (f64::from(pred[p * 3 + c]) - f64::from(gt_diffuse[p * 3 + c])).max(0.0))
+            .sum()
+    };
+    let (above, above_sum) = (0..width * height)
+        .into_par_iter()
+        .filter(inside)
+        .filter(|&p| strength(p) > threshold)
+        .map(|p| (1usize, excess(p)))
+        .reduce(|| (0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let ties_sum: f64 = (0..width * height)
+        .filter(inside)
+        .filter(|&p| strength(p) == threshold)
+        .take(take - above)
+        .map(excess)
+        .sum();
+    Ok((above_sum + ties_sum) / (take * 3) as f64)
 }
 
 /// Mean, median, SD and RSD of per-view scores; `None` for no values.
@@ -780,6 +799,18 @@ mod tests {
         let input: Vec<f32> = diffuse.iter().zip(&spec).map(|(d, s)| d + s).collect();
         let leak = specular_leak(&input, &diffuse, &spec, w, h, None).unwrap();
         assert!((leak - (0.9 + 4.0 * 0.3) / 5.0).abs() < 1e-6, "{leak}");
+        // Of the pixels tied at the threshold, the first in pixel order count: pixel 14's extra does not.
+        let mut late = input.clone();
+        late[14 * 3..14 * 3 + 3].fill(5.0);
+        let leak = specular_leak(&late, &diffuse, &spec, w, h, None).unwrap();
+        assert!((leak - (0.9 + 4.0 * 0.3) / 5.0).abs() < 1e-6, "{leak}");
+        let mut early = input.clone();
+        early[10 * 3..10 * 3 + 3].fill(5.0);
+        let leak = specular_leak(&early, &diffuse, &spec, w, h, None).unwrap();
+        assert!(
+            (leak - (0.9 + 3.0 * 0.3 + 4.8) / 5.0).abs() < 1e-6,
+            "{leak}"
+        );
         // Darker than the truth is not a leak.
         let dark = vec![0.0f32; w * h * 3];
         assert_eq!(

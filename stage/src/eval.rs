@@ -152,13 +152,33 @@ pub struct ScoredImages {
     pub gt: (RgbImage, ImageInfo),
 }
 
+/// A mask file as a flag per pixel: set where its channels (code values over full scale) sum above 1.5,
+/// with its size. Read as stored codes: a 24-Mpixel mask expanded to float RGB would be 288 MB for 24 MB
+/// of flags.
+fn mask_from_file(path: &Path) -> Result<(Vec<bool>, (u32, u32))> {
+    let (stored, _) = colmap_io::read_image_stored(path, Encoding::Linear)?;
+    let pixels = stored.width as usize * stored.height as usize;
+    let flags = (0..pixels)
+        .into_par_iter()
+        .map(|p| {
+            let c = stored.rgb(p);
+            c[0] + c[1] + c[2] > 1.5
+        })
+        .collect();
+    Ok((flags, (stored.width, stored.height)))
+}
+
 fn same_size(a: &RgbImage, b: &RgbImage, a_path: &Path, b_path: &Path) -> Result<()> {
-    if (a.width, a.height) != (b.width, b.height) {
+    same_dimensions((a.width, a.height), b, a_path, b_path)
+}
+
+fn same_dimensions(a: (u32, u32), b: &RgbImage, a_path: &Path, b_path: &Path) -> Result<()> {
+    if a != (b.width, b.height) {
         bail!(
             "{} is {}x{} but {} is {}x{}",
             a_path.display(),
-            a.width,
-            a.height,
+            a.0,
+            a.1,
             b_path.display(),
             b.width,
             b.height
@@ -194,20 +214,20 @@ fn view_score(
     let t0 = std::time::Instant::now();
     let ((gt, pred), (mask, spec)) = rayon::join(
         || rayon::join(|| stored_image(&gt_path), || stored_image(&pred_path)),
-        || rayon::join(|| read_optional(&mask_path), || read_optional(&spec_path)),
+        || {
+            rayon::join(
+                || mask_path.as_deref().map(mask_from_file).transpose(),
+                || read_optional(&spec_path),
+            )
+        },
     );
     let ((gt, gt_info), (pred, pred_info), mask, spec) = (gt?, pred?, mask?, spec?);
     same_size(&pred, &gt, &pred_path, &gt_path)?;
     let (w, h) = (gt.width as usize, gt.height as usize);
     let mask = match (mask, &mask_path) {
-        (Some(m), Some(p)) => {
-            same_size(&m, &gt, p, &gt_path)?;
-            Some(
-                m.data
-                    .chunks_exact(3)
-                    .map(|c| c[0] + c[1] + c[2] > 1.5)
-                    .collect::<Vec<bool>>(),
-            )
+        (Some((flags, dims)), Some(p)) => {
+            same_dimensions(dims, &gt, p, &gt_path)?;
+            Some(flags)
         }
         _ => None,
     };
