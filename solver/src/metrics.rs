@@ -345,8 +345,8 @@ fn symmetric_taps_into<'a>(
     for (o, &c) in out.iter_mut().zip(centre) {
         *o = kernel[SSIM_RADIUS] * c;
     }
-    for k in 0..SSIM_RADIUS {
-        let (a, b, w) = (line(k), line(2 * SSIM_RADIUS - k), kernel[k]);
+    for (k, &w) in kernel.iter().enumerate().take(SSIM_RADIUS) {
+        let (a, b) = (line(k), line(2 * SSIM_RADIUS - k));
         for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
             *o += w * (x + y);
         }

@@ -778,7 +778,6 @@ pub fn robust_separation(
     let terms = terms_of(&pass);
     on_round(rounds, &terms);
     history.push(terms);
-    drop(pass_at);
     tracing::debug!(
         residual_s = buf.seconds.residual,
         blur_s = buf.seconds.blur,
