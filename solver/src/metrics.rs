@@ -656,38 +656,21 @@ mod tests {
     const SKIMAGE_BOX: f64 = 0.895_613_160_133_145_3;
 
     #[test]
-    fn banded_matches_naive_on_tall_box() {
-        // Taller than one band, so band seams are exercised.
-        let (w, h) = (23, 130);
-        let a = hashed_image(w, h, 5);
-        let b = blended_image(&hashed_image(w, h, 6), w, h);
-        let bbox = BoundingBox {
-            x0: 2,
-            y0: 1,
-            x1: 21,
-            y1: 127,
-        };
-        let fast = ssim_in_box(&a, &b, w, h, bbox).unwrap();
-        let slow = ssim_naive(&a, &b, w, bbox);
-        assert!((fast - slow).abs() < 1e-12, "{fast} vs {slow}");
-    }
-
-    #[test]
-    fn tiled_matches_naive_on_wide_box() {
-        // Wider than two tiles and not a multiple of one, so tile seams and a narrow last tile are
-        // exercised (the box's 150 − 10 = 140 output columns: 64 + 64 + 12).
-        let (w, h) = (157, 70);
-        let a = hashed_image(w, h, 9);
-        let b = blended_image(&hashed_image(w, h, 10), w, h);
-        let bbox = BoundingBox {
-            x0: 4,
-            y0: 3,
-            x1: 154,
-            y1: 66,
-        };
-        let fast = ssim_in_box(&a, &b, w, h, bbox).unwrap();
-        let slow = ssim_naive(&a, &b, w, bbox);
-        assert!((fast - slow).abs() < 1e-12, "{fast} vs {slow}");
+    fn banded_and_tiled_match_naive() {
+        // A box taller than one band (band seams), and one wider than two tiles and not a multiple of one
+        // (tile seams and a narrow last tile: 150 − 10 = 140 output columns, 64 + 64 + 12).
+        let cases = [
+            ((23, 130), (5, 6), (2, 1, 21, 127)),
+            ((157, 70), (9, 10), (4, 3, 154, 66)),
+        ];
+        for ((w, h), (salt_a, salt_b), (x0, y0, x1, y1)) in cases {
+            let a = hashed_image(w, h, salt_a);
+            let b = blended_image(&hashed_image(w, h, salt_b), w, h);
+            let bbox = BoundingBox { x0, y0, x1, y1 };
+            let fast = ssim_in_box(&a, &b, w, h, bbox).unwrap();
+            let slow = ssim_naive(&a, &b, w, bbox);
+            assert!((fast - slow).abs() < 1e-12, "{w}x{h}: {fast} vs {slow}");
+        }
     }
 
     #[test]
