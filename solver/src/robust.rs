@@ -29,7 +29,7 @@ use crate::energy::{EnergyTerms, Problem};
 use crate::model::render3;
 use crate::model::widen;
 use crate::reduce::{scatter_to_vertices, VertexSum};
-use crate::samples::{view_direction, ViewSamples, SAMPLE_CHUNK};
+use crate::samples::{view_direction, weights_from_bary, SampleColours, ViewSamples, SAMPLE_CHUNK};
 
 /// The least cosine between a vertex's normal and its direction to the camera for a view to enter the
 /// chromaticity estimate (60° off the normal at most).
@@ -295,10 +295,38 @@ fn blur_row(src: &[f32], out: &mut [f32], taps: &[f32], radius: usize) {
         out[x] = edge(x);
     }
     if i1 > i0 {
-        let inner = &mut out[i0..i1];
-        inner.fill(0.0);
-        for (k, &t) in taps.iter().enumerate() {
-            for (o, s) in inner.iter_mut().zip(&src[i0 + k - radius..i1 + k - radius]) {
+        for (b, block) in out[i0..i1].chunks_mut(BLUR_BLOCK).enumerate() {
+            let x = i0 + b * BLUR_BLOCK;
+            let rows = taps
+                .iter()
+                .enumerate()
+                .map(|(k, &t)| (t, &src[x + k - radius..]));
+            sum_rows_into(block, rows);
+        }
+    }
+}
+
+/// Outputs summed at once by the blur's passes: their running sums stay in registers (eight SSE registers
+/// of four) while the taps go by, instead of being loaded and stored again for every tap.
+const BLUR_BLOCK: usize = 32;
+
+/// `out[l] = Σ t · row[l]` over `rows` in order, from 0 (so each output adds its terms in the order they come:
+/// bit for bit the sum taken tap by tap over the whole row). `out` is at most [`BLUR_BLOCK`] long; each row
+/// at least as long as `out`.
+#[inline(always)]
+fn sum_rows_into<'a>(out: &mut [f32], rows: impl Iterator<Item = (f32, &'a [f32])>) {
+    if out.len() == BLUR_BLOCK {
+        let mut acc = [0.0f32; BLUR_BLOCK];
+        for (t, row) in rows {
+            for (a, s) in acc.iter_mut().zip(&row[..BLUR_BLOCK]) {
+                *a += t * s;
+            }
+        }
+        out.copy_from_slice(&acc);
+    } else {
+        out.fill(0.0);
+        for (t, row) in rows {
+            for (o, s) in out.iter_mut().zip(row) {
                 *o += t * s;
             }
         }
@@ -324,6 +352,25 @@ fn blur_row_per_pixel(src: &[f32], out: &mut [f32], taps: &[f32], radius: usize)
 fn blur_columns(src: &[f32], dst: &mut [f32], width: usize, taps: &[f32], radius: usize) {
     let height = src.len() / width;
     dst.par_chunks_mut(width).enumerate().for_each(|(y, out)| {
+        let near = y.saturating_sub(radius)..=(y + radius).min(height - 1);
+        for (b, block) in out.chunks_mut(BLUR_BLOCK).enumerate() {
+            let x = b * BLUR_BLOCK;
+            let rows = near.clone().map(|yy| {
+                (
+                    taps[yy + radius - y],
+                    &src[yy * width + x..(yy + 1) * width],
+                )
+            });
+            sum_rows_into(block, rows);
+        }
+    });
+}
+
+/// [`blur_columns`] row by row over whole rows: the reference the tests hold it to.
+#[cfg(test)]
+fn blur_columns_by_rows(src: &[f32], dst: &mut [f32], width: usize, taps: &[f32], radius: usize) {
+    let height = src.len() / width;
+    for (y, out) in dst.chunks_mut(width).enumerate() {
         out.fill(0.0);
         for yy in y.saturating_sub(radius)..=(y + radius).min(height - 1) {
             let t = taps[yy + radius - y];
@@ -331,31 +378,70 @@ fn blur_columns(src: &[f32], dst: &mut [f32], width: usize, taps: &[f32], radius
                 *o += t * s;
             }
         }
-    });
+    }
 }
 
-/// A normalised Gaussian blur of `value` over the pixels where `weight > 0` (separable, radius 3σ; taps
-/// outside the image are left out). In f32: the values are radiances of 8- or 16-bit images, and the
-/// buffers are image-sized.
+/// A Gaussian blur of `buf` in place (separable, radius 3σ; taps outside the image are left out). In f32:
+/// the values are radiances of 8- or 16-bit images, and the buffers are image-sized.
+fn blur_in_place(width: usize, buf: &mut [f32], taps: &[f32], radius: usize, tmp: &mut Vec<f32>) {
+    if width == 0 || buf.is_empty() {
+        return;
+    }
+    tmp.clear();
+    tmp.resize(buf.len(), 0.0);
+    tmp.par_chunks_mut(width)
+        .zip(buf.par_chunks(width))
+        .for_each(|(out, row)| blur_row(row, out, taps, radius));
+    blur_columns(tmp, buf, width, taps, radius);
+}
+
+/// A normalised Gaussian blur's two halves: `value` and `weight` each blurred by [`blur_in_place`] (the
+/// normalisation, `value / weight`, is the caller's).
+#[cfg(test)]
 fn masked_blur(
     width: usize,
-    height: usize,
     value: &mut [f32],
     weight: &mut [f32],
     sigma: f64,
     tmp: &mut Vec<f32>,
 ) {
-    if sigma <= 0.0 || width == 0 || height == 0 {
+    if sigma <= 0.0 {
         return;
     }
     let (radius, taps) = gaussian_taps(sigma);
-    tmp.clear();
-    tmp.resize(value.len(), 0.0);
     for buf in [value, weight] {
-        tmp.par_chunks_mut(width)
-            .zip(buf.par_chunks(width))
-            .for_each(|(out, row)| blur_row(row, out, &taps, radius));
-        blur_columns(tmp, buf, width, &taps, radius);
+        blur_in_place(width, buf, &taps, radius, tmp);
+    }
+}
+
+/// The blurred coverage of a view's samples at one σ (the normaliser of [`blur_over_samples_into`]), kept
+/// from round to round: it depends only on which pixels have a sample, so the alternation's rounds need not
+/// blur it again. Nearly every sample has its whole neighbourhood covered and so the same value, `full`;
+/// only the others (near the silhouette, holes and the box's edges) are listed.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct SampleCoverage {
+    sigma: f64,
+    /// The samples' bounding box (the blur's extent).
+    crop: SampleBox,
+    /// The blurred coverage of a sample whose every tap is inside the box and covered.
+    full: f32,
+    /// `(sample, index in the box, blurred coverage)` of every sample whose value is not `full`, in
+    /// sample order.
+    edge: Vec<(u32, u32, f32)>,
+}
+
+impl SampleCoverage {
+    /// `full` as [`blur_in_place`] computes it: the same taps added in the same order, so a covered
+    /// neighbourhood gives these bits exactly.
+    fn full_value(taps: &[f32], radius: usize) -> f32 {
+        let n = 2 * radius + 1;
+        let ones = vec![1.0f32; n];
+        let mut row = vec![0.0f32; n];
+        blur_row(&ones, &mut row, taps, radius);
+        let column = vec![row[radius]; n];
+        let mut out = vec![0.0f32; n];
+        blur_columns(&column, &mut out, 1, taps, radius);
+        out[radius]
     }
 }
 
@@ -367,7 +453,8 @@ pub(crate) fn blurred_over_samples(view: &ViewSamples, values: Vec<f32>, sigma: 
         return values;
     }
     let mut out = Vec::new();
-    blur_over_samples_into(view, &values, sigma, &mut BlurBuffers::default(), &mut out);
+    let buffers = &mut BlurBuffers::default();
+    blur_over_samples_into(view, &values, sigma, buffers, &mut None, &mut out);
     out
 }
 
@@ -380,12 +467,15 @@ pub(crate) struct BlurBuffers {
     tmp: Vec<f32>,
 }
 
-/// [`blurred_over_samples`] of `values` into `out`, with its image-sized buffers in `buffers`.
+/// [`blurred_over_samples`] of `values` into `out`, with its image-sized buffers in `buffers` and the
+/// view's blurred coverage in `coverage` (made on the first call, or when `sigma` changed; a view's rounds
+/// then blur only the values: bit for bit the same result as blurring the coverage each time).
 pub(crate) fn blur_over_samples_into(
     view: &ViewSamples,
     values: &[f32],
     sigma: f64,
     buffers: &mut BlurBuffers,
+    coverage: &mut Option<SampleCoverage>,
     out: &mut Vec<f32>,
 ) {
     if sigma <= 0.0 || view.is_empty() {
@@ -396,26 +486,28 @@ pub(crate) fn blur_over_samples_into(
     // Blur only the samples' bounding box: the pixels outside it carry value and weight 0, so the
     // result inside is the same as over the whole image (and a face is a fraction of the frame).
     let t0 = std::time::Instant::now();
-    let crop = SampleBox::of(view);
+    let (radius, taps) = gaussian_taps(sigma);
     let BlurBuffers { value, weight, tmp } = buffers;
-    for buf in [&mut *value, &mut *weight] {
-        buf.clear();
-        buf.resize(crop.width * crop.height, 0.0);
-    }
-    crop.for_each_index(&view.pixel, |s, i| {
-        value[i] = values[s];
-        weight[i] = 1.0;
-    });
+    let cov = match coverage {
+        Some(c) if c.sigma == sigma => c,
+        _ => coverage.insert(coverage_of(view, &taps, radius, sigma, weight, tmp)),
+    };
+    let crop = cov.crop;
+    crop.fill_from_samples(&view.pixel, value, |s| values[s]);
     let t1 = std::time::Instant::now();
-    masked_blur(crop.width, crop.height, value, weight, sigma, tmp);
+    blur_in_place(crop.width, value, &taps, radius, tmp);
     let t2 = std::time::Instant::now();
     out.clear();
     out.resize(view.len(), 0.0);
+    let full = cov.full.max(1e-12);
     out.par_chunks_mut(BLUR_GATHER_CHUNK)
         .zip(view.pixel.par_chunks(BLUR_GATHER_CHUNK))
         .for_each(|(out, pixels)| {
-            crop.for_each_index(pixels, |s, i| out[s] = value[i] / weight[i].max(1e-12));
+            crop.for_each_index(pixels, |s, i| out[s] = value[i] / full);
         });
+    for &(s, i, w) in &cov.edge {
+        out[s as usize] = value[i as usize] / w.max(1e-12);
+    }
     tracing::trace!(
         scatter_s = (t1 - t0).as_secs_f64(),
         blur_s = (t2 - t1).as_secs_f64(),
@@ -423,6 +515,43 @@ pub(crate) fn blur_over_samples_into(
         pixels = crop.width * crop.height,
         "blur over samples"
     );
+}
+
+/// The blurred coverage of `view`'s samples in `crop` (`weight` and `tmp` are scratch buffers).
+fn coverage_of(
+    view: &ViewSamples,
+    taps: &[f32],
+    radius: usize,
+    sigma: f64,
+    weight: &mut Vec<f32>,
+    tmp: &mut Vec<f32>,
+) -> SampleCoverage {
+    let crop = SampleBox::of(view);
+    crop.fill_from_samples(&view.pixel, weight, |_| 1.0);
+    blur_in_place(crop.width, weight, taps, radius, tmp);
+    let full = SampleCoverage::full_value(taps, radius);
+    let weight = &*weight;
+    let edge = view
+        .pixel
+        .par_chunks(BLUR_GATHER_CHUNK)
+        .enumerate()
+        .map(|(c, pixels)| {
+            let mut edge = Vec::new();
+            crop.for_each_index(pixels, |k, i| {
+                if weight[i].to_bits() != full.to_bits() {
+                    edge.push(((c * BLUR_GATHER_CHUNK + k) as u32, i as u32, weight[i]));
+                }
+            });
+            edge
+        })
+        .flatten_iter()
+        .collect();
+    SampleCoverage {
+        sigma,
+        crop,
+        full,
+        edge,
+    }
 }
 
 /// Samples per parallel task when the blurred values are read back.
@@ -466,6 +595,33 @@ impl SampleBox {
             width: (x1 + 1 - x0) as usize,
             height: (y1 + 1 - y0) as usize,
         }
+    }
+
+    /// Makes `buf` the box's image of the samples at `pixels` (increasing, inside the box): `value(k)` at the
+    /// `k`-th one's pixel, 0 elsewhere. Row by row in parallel (each row finds its samples by two binary
+    /// searches), so that zeroing and filling an image-sized buffer are not one thread's work.
+    fn fill_from_samples(
+        &self,
+        pixels: &[u32],
+        buf: &mut Vec<f32>,
+        value: impl Fn(usize) -> f32 + Sync,
+    ) {
+        // Every row is written whole below: no need to clear what the buffer held.
+        buf.resize(self.width * self.height, 0.0);
+        if self.width == 0 {
+            return;
+        }
+        buf.par_chunks_mut(self.width)
+            .enumerate()
+            .for_each(|(r, row)| {
+                row.fill(0.0);
+                let start = (self.y0 as usize + r) * self.image_width as usize + self.x0 as usize;
+                let lo = pixels.partition_point(|&p| (p as usize) < start);
+                let hi = lo + pixels[lo..].partition_point(|&p| (p as usize) < start + self.width);
+                for (s, &p) in pixels.iter().enumerate().take(hi).skip(lo) {
+                    row[p as usize - start] = value(s);
+                }
+            });
     }
 
     /// Calls `f(k, i)` for the `k`-th of `pixels` (increasing, inside the box) with its index `i` in the box.
@@ -512,6 +668,8 @@ struct RoundBuffers {
     /// The Huber weight of each sample's residual `I − D − g C` (for the next diffuse).
     weight: Vec<f32>,
     blur: BlurBuffers,
+    /// Each view's blurred coverage (by view index), made in its first round.
+    coverage: Vec<Option<SampleCoverage>>,
     /// Seconds spent in each step of the rounds, over every view and round (debug-level timings).
     seconds: StepSeconds,
 }
@@ -567,26 +725,69 @@ fn residuals_into(
         .for_each_init(Vec::new, |local: &mut Vec<[f32; 3]>, (c, (res, alo))| {
             local.clear();
             local.extend(view.chunk_table(c).iter().map(|&v| diffuse[v as usize]));
-            for ((r, a), s) in res.iter_mut().zip(alo.iter_mut()).zip(view.chunk_range(c)) {
-                let i = view.rgb(s).map(f64::from);
-                let w = view.weights(s);
-                let mut dd = [0.0f64; 3];
-                for (t, &l) in view.corner[s].iter().enumerate() {
-                    let d = local[l as usize];
-                    for k in 0..3 {
-                        dd[k] += w[t] * f64::from(d[k]);
-                    }
+            let range = view.chunk_range(c);
+            let chunk = ResidualChunk {
+                corner: &view.corner[range.clone()],
+                bary: &view.bary[range.clone()],
+                diffuse: local,
+                chroma,
+            };
+            // The colours' storage is matched once per chunk, not once per sample.
+            match &view.colours {
+                SampleColours::Linear(v) => chunk.residuals(&v[range], |c| *c, res, alo),
+                SampleColours::Codes8(codes, t) => {
+                    chunk.residuals(&codes[range], |c| c.map(|k| t[usize::from(k)]), res, alo)
                 }
-                *r = [0, 1, 2].map(|k| (i[k] - dd[k]) as f32);
-                *a = (0..3).map(|k| f64::from(r[k]) * chroma[k]).sum::<f64>() as f32;
+                SampleColours::Codes16(codes, t) => {
+                    chunk.residuals(&codes[range], |c| c.map(|k| t[usize::from(k)]), res, alo)
+                }
             }
         });
+}
+
+/// One chunk's samples for [`residuals_into`]: their corners (into `diffuse`, the chunk's copy of its
+/// vertices' diffuse) and barycentric weights.
+struct ResidualChunk<'a> {
+    corner: &'a [[u16; 3]],
+    bary: &'a [[f32; 2]],
+    diffuse: &'a [[f32; 3]],
+    chroma: [f64; 3],
+}
+
+impl ResidualChunk<'_> {
+    /// The residual `I − D` and its component along `chroma` of each sample, `rgb` giving its linear colour
+    /// from its stored one (the arithmetic of [`render3`], in the same order).
+    #[inline(always)]
+    fn residuals<T>(
+        &self,
+        colours: &[T],
+        rgb: impl Fn(&T) -> [f32; 3],
+        res: &mut [[f32; 3]],
+        alo: &mut [f32],
+    ) {
+        let samples = colours.iter().zip(self.corner).zip(self.bary);
+        for ((r, a), ((colour, corner), &bary)) in res.iter_mut().zip(alo.iter_mut()).zip(samples) {
+            let i = rgb(colour).map(f64::from);
+            let w = weights_from_bary(bary);
+            let mut dd = [0.0f64; 3];
+            for (t, &l) in corner.iter().enumerate() {
+                let d = self.diffuse[l as usize];
+                for k in 0..3 {
+                    dd[k] += w[t] * f64::from(d[k]);
+                }
+            }
+            *r = [0, 1, 2].map(|k| (i[k] - dd[k]) as f32);
+            *a = (0..3)
+                .map(|k| f64::from(r[k]) * self.chroma[k])
+                .sum::<f64>() as f32;
+        }
+    }
 }
 
 /// One round of `view` at `diffuse` into `buf` (`g` and the weights): the residual `I − D` is rendered once
 /// and gives `g`, the weights and the loss (the diffuse update then needs no rendering: it averages `I − g C`).
 fn view_round(
-    view: &ViewSamples,
+    (j, view): (usize, &ViewSamples),
     diffuse: &[[f32; 3]],
     chroma: [f64; 3],
     settings: &RobustSettings,
@@ -595,11 +796,15 @@ fn view_round(
     let t0 = std::time::Instant::now();
     residuals_into(view, diffuse, chroma, &mut buf.residual, &mut buf.along);
     let t1 = std::time::Instant::now();
+    if buf.coverage.len() <= j {
+        buf.coverage.resize(j + 1, None);
+    }
     blur_over_samples_into(
         view,
         &buf.along,
         settings.smoothing,
         &mut buf.blur,
+        &mut buf.coverage[j],
         &mut buf.g,
     );
     // The non-negative garrote of the L1 prior's support: zero below μ like the soft threshold, but
@@ -731,8 +936,8 @@ pub fn robust_separation(
                 g: Vec::new(),
             };
             let mut scratch = Vec::new();
-            for view in &problem.views {
-                let share = view_round(view, diffuse, chroma, settings, &mut buf);
+            for (j, view) in problem.views.iter().enumerate() {
+                let share = view_round((j, view), diffuse, chroma, settings, &mut buf);
                 pass.loss += share.loss;
                 pass.g_sum += share.g_sum;
                 if next {
@@ -817,7 +1022,7 @@ mod tests {
             .map(|i| f32::from(u8::from(i % 3 != 0)))
             .collect();
         let (mut v, mut m) = (value.clone(), weight.clone());
-        masked_blur(w, h, &mut v, &mut m, sigma, &mut Vec::new());
+        masked_blur(w, &mut v, &mut m, sigma, &mut Vec::new());
         let radius = (3.0 * sigma).ceil() as isize;
         let gauss = |d: isize, sigma: f64| (-0.5 * (d as f64 / sigma).powi(2)).exp();
         let g = |d: isize| gauss(d, sigma);
@@ -848,10 +1053,63 @@ mod tests {
         // A single row and a single column blur along their one dimension only.
         let mut row = vec![0.0, 0.0, 1.0, 0.0, 0.0];
         let mut ones = vec![1.0; 5];
-        masked_blur(5, 1, &mut row, &mut ones, 1.0, &mut Vec::new());
+        masked_blur(5, &mut row, &mut ones, 1.0, &mut Vec::new());
         let g1 = |d: isize| gauss(d, 1.0);
         assert!((row[2] - 1.0).abs() < 1e-6 && (f64::from(row[1]) - g1(1)).abs() < 1e-6);
         assert!((f64::from(ones[0]) - (1.0 + g1(1) + g1(2) + g1(3))).abs() < 1e-6);
+    }
+
+    /// The blur over samples as it was made before the coverage was kept: value and coverage both
+    /// blurred on every call.
+    fn blurred_with_coverage_each_time(view: &ViewSamples, values: &[f32], sigma: f64) -> Vec<f32> {
+        let crop = SampleBox::of(view);
+        let mut value = vec![0.0f32; crop.width * crop.height];
+        let mut weight = value.clone();
+        crop.for_each_index(&view.pixel, |s, i| {
+            value[i] = values[s];
+            weight[i] = 1.0;
+        });
+        masked_blur(crop.width, &mut value, &mut weight, sigma, &mut Vec::new());
+        let mut out = vec![0.0f32; view.len()];
+        crop.for_each_index(&view.pixel, |s, i| out[s] = value[i] / weight[i].max(1e-12));
+        out
+    }
+
+    #[test]
+    fn the_kept_coverage_gives_the_blur_bit_for_bit() {
+        let problem = crate::test_scene::problem_with_random_images(3, 2, 2, 200);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for view in &problem.views {
+            let n = view.len();
+            assert!(n > 100, "{n} samples");
+            let first: Vec<f32> = (0..n)
+                .map(|s| (s * 7919 % 263) as f32 / 97.0 - 1.2)
+                .collect();
+            let second: Vec<f32> = (0..n).map(|s| (s * 104_729 % 97) as f32 / 31.0).collect();
+            let (mut buffers, mut coverage, mut out) = (BlurBuffers::default(), None, Vec::new());
+            for sigma in [1.5, 4.0] {
+                for values in [&first, &second] {
+                    blur_over_samples_into(
+                        view,
+                        values,
+                        sigma,
+                        &mut buffers,
+                        &mut coverage,
+                        &mut out,
+                    );
+                    let want = blurred_with_coverage_each_time(view, values, sigma);
+                    assert_eq!(bits(&out), bits(&want), "sigma {sigma}");
+                }
+                let kept = coverage.as_ref().unwrap();
+                assert_eq!(kept.sigma, sigma);
+                // Most samples have their whole neighbourhood covered; the silhouette's do not.
+                assert!(
+                    !kept.edge.is_empty() && kept.edge.len() < n * 3 / 4,
+                    "{} of {n}",
+                    kept.edge.len()
+                );
+            }
+        }
     }
 
     #[test]
@@ -866,6 +1124,8 @@ mod tests {
                 2 * radius + 1,
                 2 * radius + 2,
                 37,
+                2 * radius + BLUR_BLOCK,
+                2 * radius + BLUR_BLOCK + 1,
                 300,
             ] {
                 let src: Vec<f32> = (0..n)
@@ -879,6 +1139,30 @@ mod tests {
                 blur_row_per_pixel(&src, &mut slow, &taps, radius);
                 let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&fast), bits(&slow), "sigma {sigma}, {n} pixels");
+            }
+        }
+    }
+
+    #[test]
+    fn the_blocked_column_blur_is_the_row_by_row_sum_bit_for_bit() {
+        for sigma in [0.6, 1.5, 4.0] {
+            let (radius, taps) = gaussian_taps(sigma);
+            for (width, height) in [
+                (1usize, 1usize),
+                (5, 3),
+                (31, 40),
+                (32, 7),
+                (33, 29),
+                (100, 2 * radius + 3),
+            ] {
+                let src: Vec<f32> = (0..width * height)
+                    .map(|i| (i * 7919 % 263) as f32 / 97.0 - 1.2)
+                    .collect();
+                let (mut fast, mut slow) = (vec![f32::NAN; src.len()], vec![f32::NAN; src.len()]);
+                blur_columns(&src, &mut fast, width, &taps, radius);
+                blur_columns_by_rows(&src, &mut slow, width, &taps, radius);
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&fast), bits(&slow), "sigma {sigma}, {width}×{height}");
             }
         }
     }
