@@ -755,17 +755,16 @@ fn exr_header(
 /// takes the output images.
 ///
 /// The lines go through `exr`'s block layer: each is laid out as the format stores it (every channel's
-/// samples in turn, channels in name order, native endian) straight from the image, then compressed by
-/// `exr` in parallel (rayon's pool, `--threads`) and written in order. The file is byte for byte the one
-/// `exr`'s image writer makes (a test holds it to that), at a fraction of the time: that writer calls a
-/// closure per pixel and compresses on one thread, a second a 24-Mpixel file.
+/// samples in turn, channels in name order, little endian) straight from the image, run-length compressed
+/// by [`crate::exr_rle`] in parallel (rayon's pool, `--threads`) and written in order. The file is byte for
+/// byte the one `exr`'s image writer makes (a test holds it to that), at a fraction of the time: that writer
+/// calls a closure per pixel and compresses on one thread, a second a 24-Mpixel file.
 fn write_exr_channels(path: &Path, image: &RgbImage, half: bool, channels: u8) -> Result<()> {
-    use exr::block::chunk::Chunk;
+    use crate::exr_rle::{rle_block_from_raw, RleScratch};
+    use exr::block::chunk::{Chunk, CompressedBlock, CompressedScanLineBlock};
     use exr::block::writer::ChunksWriter;
-    use exr::block::{BlockIndex, UncompressedBlock};
     use exr::math::Vec2;
     use exr::meta::attribute::SampleType;
-    use exr::prelude::f16;
 
     let exr_error = |e: exr::error::Error| match e {
         exr::error::Error::Io(io) => Error::io(path, io),
@@ -773,15 +772,26 @@ fn write_exr_channels(path: &Path, image: &RgbImage, half: bool, channels: u8) -
     };
     let (width, height) = (image.width as usize, image.height as usize);
     let size = Vec2(width, height);
-    // Each file channel as a function of the pixel's RGB, in the file's (name) order.
-    type Channel = fn([f32; 3]) -> f32;
-    let (names, sources): (&[&str], &[Channel]) = match channels {
-        1 | 2 => (&["Y"], &[|p| (p[0] + p[1] + p[2]) / 3.0]),
+    // Each file channel from the pixel's RGB, in the file's (name) order.
+    let (names, sources): (&[&str], &[ExrSource]) = match channels {
+        1 | 2 => (&["Y"], &[ExrSource::Mean]),
         4 => (
             &["A", "B", "G", "R"],
-            &[|_| 1.0, |p| p[2], |p| p[1], |p| p[0]],
+            &[
+                ExrSource::One,
+                ExrSource::Channel(2),
+                ExrSource::Channel(1),
+                ExrSource::Channel(0),
+            ],
         ),
-        _ => (&["B", "G", "R"], &[|p| p[2], |p| p[1], |p| p[0]]),
+        _ => (
+            &["B", "G", "R"],
+            &[
+                ExrSource::Channel(2),
+                ExrSource::Channel(1),
+                ExrSource::Channel(0),
+            ],
+        ),
     };
     let sample = if half {
         SampleType::F16
@@ -789,53 +799,82 @@ fn write_exr_channels(path: &Path, image: &RgbImage, half: bool, channels: u8) -
         SampleType::F32
     };
     let header = exr_header(size, names, sample);
-    let line_bytes = |y: usize| -> Vec<u8> {
+    let line_bytes = |y: usize, bytes: &mut Vec<u8>| {
         let row = &image.data[3 * y * width..3 * (y + 1) * width];
-        let mut bytes = Vec::with_capacity(width * names.len() * if half { 2 } else { 4 });
+        bytes.clear();
         for source in sources {
-            for p in row.chunks_exact(3) {
-                let v = source([p[0], p[1], p[2]]);
-                if half {
-                    bytes.extend_from_slice(&f16::from_f32(v).to_ne_bytes());
-                } else {
-                    bytes.extend_from_slice(&v.to_ne_bytes());
-                }
-            }
+            source.extend_le(row, half, bytes);
         }
-        bytes
+    };
+    let line_chunk = |y: usize, (bytes, scratch): &mut (Vec<u8>, RleScratch)| -> Result<Chunk> {
+        line_bytes(y, bytes);
+        let y_coordinate = i32::try_from(y)
+            .map_err(|_| Error::image(path, format!("EXR: {height} lines are too many")))?;
+        Ok(Chunk {
+            layer_index: 0,
+            compressed_block: CompressedBlock::ScanLine(CompressedScanLineBlock {
+                y_coordinate,
+                compressed_pixels_le: rle_block_from_raw(bytes, scratch),
+            }),
+        })
     };
     let file = File::create(path).map_err(|e| Error::io(path, e))?;
+    let mut failed = None;
     exr::block::write(
         BufWriter::new(file),
         std::iter::once(header).collect(),
         true,
-        |meta, writer| {
+        |_, writer| {
             for first in (0..height).step_by(EXR_BATCH_LINES) {
                 let lines = first..(first + EXR_BATCH_LINES).min(height);
-                let chunks: Vec<exr::error::Result<Chunk>> = lines
+                let chunks: Vec<Result<Chunk>> = lines
                     .clone()
                     .into_par_iter()
-                    .map(|y| {
-                        let block = UncompressedBlock {
-                            index: BlockIndex {
-                                layer: 0,
-                                pixel_position: Vec2(0, y),
-                                pixel_size: Vec2(width, 1),
-                                level: Vec2(0, 0),
-                            },
-                            data: line_bytes(y),
-                        };
-                        block.compress_to_chunk(&meta.headers)
-                    })
+                    .map_init(Default::default, |buffers, y| line_chunk(y, buffers))
                     .collect();
                 for (y, chunk) in lines.zip(chunks) {
-                    writer.write_chunk(y, chunk?)?;
+                    match chunk {
+                        Ok(c) => writer.write_chunk(y, c)?,
+                        Err(e) => {
+                            failed = Some(e);
+                            return Ok(());
+                        }
+                    }
                 }
             }
             Ok(())
         },
     )
-    .map_err(exr_error)
+    .map_err(exr_error)?;
+    failed.map_or(Ok(()), Err)
+}
+
+/// What one channel of an EXR file holds, from the image's RGB.
+#[derive(Debug, Clone, Copy)]
+enum ExrSource {
+    /// The mean of R, G and B (a grey file's `Y`).
+    Mean,
+    /// 1 (the alpha of an RGBA file).
+    One,
+    /// Channel `k` of RGB.
+    Channel(usize),
+}
+
+impl ExrSource {
+    /// Appends this channel of the RGB `row` to `bytes` as the file stores it: little-endian `f32`, or half.
+    fn extend_le(self, row: &[f32], half: bool, bytes: &mut Vec<u8>) {
+        let value = |p: &[f32]| match self {
+            ExrSource::Mean => (p[0] + p[1] + p[2]) / 3.0,
+            ExrSource::One => 1.0,
+            ExrSource::Channel(k) => p[k],
+        };
+        let pixels = row.chunks_exact(3);
+        if half {
+            bytes.extend(pixels.flat_map(|p| exr::prelude::f16::from_f32(value(p)).to_le_bytes()));
+        } else {
+            bytes.extend(pixels.flat_map(|p| value(p).to_le_bytes()));
+        }
+    }
 }
 
 /// An error unless `image` is `width x height`, the size its camera in the sparse model declares.
@@ -1196,21 +1235,40 @@ mod tests {
                 img.set(x, y, [v, 0.5 * v - 0.1, if k == 3 { 1e6 } else { v * v }]);
             }
         }
-        for (half, channels) in [
-            (false, 3u8),
-            (true, 3),
-            (false, 4),
-            (true, 4),
-            (false, 1),
-            (true, 1),
-        ] {
-            let (ours, theirs) = (dir.path().join("ours.exr"), dir.path().join("theirs.exr"));
-            write_exr_channels(&ours, &img, half, channels).unwrap();
-            exr_by_the_image_writer(&theirs, &img, half, channels);
-            assert!(
-                std::fs::read(&ours).unwrap() == std::fs::read(&theirs).unwrap(),
-                "{channels} channels, half {half}"
-            );
+        // Wide lines whose runs pass a token's longest (128 bytes): flat spans, a ramp, and noise.
+        let mut wide = RgbImage::new(300, 7);
+        for y in 0..7u32 {
+            for x in 0..300u32 {
+                let k = (x * 7919 + y * 104729) % 1009;
+                let v = match (y, x) {
+                    (0, _) => 0.0,
+                    (1, _) => 0.25,
+                    (2, _) => x as f32 / 300.0,
+                    (_, x) if x < 150 => 0.0,
+                    _ => k as f32 / 1009.0,
+                };
+                wide.set(x, y, [v, v, if y == 6 { 1.0 } else { v }]);
+            }
+        }
+        for image in [&img, &wide] {
+            for (half, channels) in [
+                (false, 3u8),
+                (true, 3),
+                (false, 4),
+                (true, 4),
+                (false, 1),
+                (true, 1),
+            ] {
+                let (ours, theirs) = (dir.path().join("ours.exr"), dir.path().join("theirs.exr"));
+                write_exr_channels(&ours, image, half, channels).unwrap();
+                exr_by_the_image_writer(&theirs, image, half, channels);
+                assert!(
+                    std::fs::read(&ours).unwrap() == std::fs::read(&theirs).unwrap(),
+                    "{}×{}: {channels} channels, half {half}",
+                    image.width,
+                    image.height
+                );
+            }
         }
     }
 

@@ -10,6 +10,7 @@
 pub mod camera;
 pub mod database;
 pub mod error;
+mod exr_rle;
 pub mod image_file;
 pub mod mesh;
 #[cfg(test)]
