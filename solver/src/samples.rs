@@ -551,6 +551,55 @@ pub fn subsampled(view: &ViewSamples, vertex_count: usize, cell: u32) -> ViewSam
     )
 }
 
+// A chunk's corners number at most 3 × SAMPLE_CHUNK: their positions fit the 16 low bits of a sort key,
+// and an index into the table fits a u16.
+const _: () = assert!(3 * SAMPLE_CHUNK <= 1 << 16);
+
+/// One chunk's table (its distinct vertex ids, increasing) and each sample's corners as positions in it.
+///
+/// By a radix sort of the corners (the id above the corner's position, a byte of the id per pass, as many
+/// passes as the largest id has bytes), then one walk that numbers the distinct ids: a comparison sort and
+/// a binary search per corner cost five times as much, most of the sampling of a view.
+fn table_and_corners(chunk: &[[u32; 3]]) -> (Vec<u32>, Vec<[u16; 3]>) {
+    let mut keys: Vec<u64> = chunk
+        .iter()
+        .flatten()
+        .enumerate()
+        .map(|(k, &v)| u64::from(v) << 16 | k as u64)
+        .collect();
+    let largest = chunk.iter().flatten().copied().max().unwrap_or(0);
+    let mut spare = vec![0u64; keys.len()];
+    let mut shift = 16;
+    while shift < 16 + (32 - largest.leading_zeros()) {
+        // One stable counting pass over the byte at `shift`.
+        let digit = |key: u64| ((key >> shift) & 0xFF) as usize;
+        let mut start = [0usize; 257];
+        for &key in &keys {
+            start[digit(key) + 1] += 1;
+        }
+        for b in 0..256 {
+            start[b + 1] += start[b];
+        }
+        for &key in &keys {
+            let d = digit(key);
+            spare[start[d]] = key;
+            start[d] += 1;
+        }
+        std::mem::swap(&mut keys, &mut spare);
+        shift += 8;
+    }
+    let mut table: Vec<u32> = Vec::new();
+    let mut corners = vec![[0u16; 3]; chunk.len()];
+    for key in keys {
+        let (v, k) = ((key >> 16) as u32, (key & 0xFFFF) as usize);
+        if table.last() != Some(&v) {
+            table.push(v);
+        }
+        corners[k / 3][k % 3] = (table.len() - 1) as u16;
+    }
+    (table, corners)
+}
+
 /// Builds the chunk tables (in parallel, concatenated in chunk order) and the seen-bitset of a view's samples.
 #[allow(clippy::too_many_arguments)]
 fn assemble(
@@ -567,22 +616,7 @@ fn assemble(
 ) -> ViewSamples {
     let tables: Vec<(Vec<u32>, Vec<[u16; 3]>)> = ids
         .par_chunks(SAMPLE_CHUNK)
-        .map(|chunk| {
-            let mut table: Vec<u32> = chunk.iter().flatten().copied().collect();
-            table.sort_unstable();
-            table.dedup();
-            let corners = chunk
-                .iter()
-                .map(|f| {
-                    f.map(|v| {
-                        // Every id of the chunk is in its table, and the table has at most
-                        // 3 × SAMPLE_CHUNK entries, so the position fits a u16.
-                        table.partition_point(|&t| t < v) as u16
-                    })
-                })
-                .collect();
-            (table, corners)
-        })
+        .map(table_and_corners)
         .collect();
     let mut chunk_vertices = Vec::with_capacity(tables.iter().map(|t| t.0.len()).sum());
     let mut chunk_start = Vec::with_capacity(tables.len() + 1);
@@ -645,6 +679,43 @@ pub fn mirror_direction(normal: [f64; 3], o: [f64; 3]) -> [f64; 3] {
 #[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// A chunk's table and corners by a comparison sort and a binary search per corner: the reference.
+    fn table_and_corners_by_search(chunk: &[[u32; 3]]) -> (Vec<u32>, Vec<[u16; 3]>) {
+        let mut table: Vec<u32> = chunk.iter().flatten().copied().collect();
+        table.sort_unstable();
+        table.dedup();
+        let corners = chunk
+            .iter()
+            .map(|f| f.map(|v| table.partition_point(|&t| t < v) as u16))
+            .collect();
+        (table, corners)
+    }
+
+    proptest! {
+        #[test]
+        fn chunk_tables_are_those_of_a_sort_and_search(
+            faces in proptest::collection::vec(proptest::array::uniform3(0u32..5000), 0..300),
+            spread in 0u32..3,
+        ) {
+            // Ids of one, two, three and four bytes.
+            let scale = [1u32, 3571, 851_239][spread as usize];
+            let chunk: Vec<[u32; 3]> = faces.iter().map(|f| f.map(|v| v.wrapping_mul(scale))).collect();
+            prop_assert_eq!(table_and_corners(&chunk), table_and_corners_by_search(&chunk));
+        }
+    }
+
+    #[test]
+    fn a_full_chunk_of_large_ids_keeps_every_corner() {
+        let chunk: Vec<[u32; 3]> = (0..SAMPLE_CHUNK as u32)
+            .map(|s| [s.wrapping_mul(2_654_435_761), u32::MAX - s % 7, s / 3])
+            .collect();
+        assert_eq!(
+            table_and_corners(&chunk),
+            table_and_corners_by_search(&chunk)
+        );
+    }
 
     /// A 4×2 raster over a two-triangle mesh with a hand-made image.
     fn tiny() -> (Raster, Vec<[u32; 3]>, Vec<f32>) {
