@@ -1077,21 +1077,28 @@ fn problem_from_mesh(
     let mut views = Vec::with_capacity(input.views.len());
     for (j, view) in input.views.iter().enumerate() {
         let pose = view.cam_from_world;
-        let raster = raster_from_mesh(
-            view.camera,
-            &pose.rotation_matrix(),
-            &pose.translation,
-            raster_vertices,
-            raster_faces,
-            &settings.raster,
-        )
-        .map(|r| raster_of_subdivided(r, levels))
-        .map_err(|cause| SolverError::Raster {
-            view: j,
-            name: view.name.to_string(),
-            cause,
-        })?;
-        let image = held_image(j, view)?;
+        // The image is read (decoded on one thread, where it is not held yet) while the view is
+        // rasterized on the others.
+        let (raster, image) = rayon::join(
+            || {
+                raster_from_mesh(
+                    view.camera,
+                    &pose.rotation_matrix(),
+                    &pose.translation,
+                    raster_vertices,
+                    raster_faces,
+                    &settings.raster,
+                )
+                .map(|r| raster_of_subdivided(r, levels))
+                .map_err(|cause| SolverError::Raster {
+                    view: j,
+                    name: view.name.to_string(),
+                    cause,
+                })
+            },
+            || held_image(j, view),
+        );
+        let (raster, image) = (raster?, image?);
         let (samples, tri) = view_samples_and_faces_from_raster(
             &raster,
             faces,
