@@ -22,7 +22,7 @@ use image::{DynamicImage, ImageBuffer, ImageFormat, ImageReader, Limits};
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
-use crate::srgb::{srgb16_from_linear, srgb8_from_linear, unit_to_code};
+use crate::srgb::{srgb16_from_linear, srgb8_encoder, unit_to_code};
 
 /// The most pixels one image may have (2^28, about 268 megapixels: 3.2 GB as linear RGB `f32`).
 pub const MAX_PIXELS: u64 = 1 << 28;
@@ -584,6 +584,10 @@ fn samples_from_rgb<T: Copy>(
     opaque: T,
 ) -> Vec<T> {
     let channels = usize::from(channels);
+    if channels == 3 {
+        // RGB as stored: one pass of the values (an iterator of known length, no per-pixel pushes).
+        return image.data.iter().map(|&v| encode(v)).collect();
+    }
     let mut out = Vec::with_capacity(channels * image.pixel_count());
     for p in image.data.chunks_exact(3) {
         if channels >= 3 {
@@ -611,11 +615,12 @@ fn dynamic_from_rgb(path: &Path, image: &RgbImage, info: &ImageInfo) -> Result<D
         )
     };
     let linear = info.encoding == Encoding::Linear;
+    let srgb8 = srgb8_encoder();
     let enc8 = |v: f32| {
         if linear {
             unit_to_code(v, 255.0) as u8
         } else {
-            srgb8_from_linear(v)
+            srgb8.code(v)
         }
     };
     let enc16 = |v: f32| {
@@ -932,7 +937,7 @@ pub fn image_dimensions(path: impl AsRef<Path>) -> Result<(u32, u32)> {
 #[allow(clippy::unwrap_used)] // Tests may unwrap (project rule); library code never does.
 mod tests {
     use super::*;
-    use crate::srgb::linear_from_srgb8;
+    use crate::srgb::{linear_from_srgb8, srgb8_from_linear};
     use proptest::prelude::*;
 
     /// A test image whose values cover the range, with distinct channels.

@@ -112,21 +112,7 @@ pub fn linear_from_srgb16(code: u16) -> f32 {
 /// value's top bits says which code its bucket of floats starts at (writing an image spent most of its time
 /// in `powf` otherwise).
 pub fn srgb8_from_linear(linear: f32) -> u8 {
-    let encoder = srgb8_encoder();
-    // Below the first threshold (0, negatives, NaN) the code is 0; at or above the last, 255.
-    if linear.is_nan() || linear < encoder.thresholds[0] {
-        return 0;
-    }
-    if linear >= encoder.thresholds[254] {
-        return 255;
-    }
-    // `linear` is positive and below 1 here, so its bits order as its values and index the buckets.
-    let bucket = (linear.to_bits() >> BUCKET_SHIFT) as usize;
-    let mut code = encoder.bucket_start[bucket];
-    while code < 255 && linear >= encoder.thresholds[usize::from(code)] {
-        code += 1;
-    }
-    code
+    srgb8_encoder().code(linear)
 }
 
 /// The 8-bit sRGB code value of a linear value by the formula: [`srgb_from_linear`], clamped to 0..=1,
@@ -138,37 +124,67 @@ pub fn srgb8_from_formula(linear: f32) -> u8 {
 /// Bits dropped from an `f32` to find its bucket: buckets of 2^15 floats hold at most two code thresholds.
 const BUCKET_SHIFT: u32 = 15;
 
-/// The tables of [`srgb8_from_linear`].
-struct Srgb8Encoder {
-    /// Entry `k − 1`: the smallest non-negative `f32` that [`srgb8_from_formula`] maps to `k` or above.
-    thresholds: Vec<f32>,
+/// The tables of [`srgb8_from_linear`]; [`Srgb8Encoder::code`] encodes with them, for loops over whole
+/// images that look the tables up once (see [`srgb8_encoder`]).
+#[derive(Debug)]
+pub struct Srgb8Encoder {
+    /// Entry `k − 1`: the smallest non-negative `f32` that [`srgb8_from_formula`] maps to `k` or above; entry
+    /// 255 is +∞, so that a step from code 255 never passes it.
+    thresholds: [f32; 256],
     /// Per bucket of floats (bits `>> BUCKET_SHIFT`, up to 1.0), the code of its first float.
     bucket_start: Vec<u8>,
 }
 
-fn srgb8_encoder() -> &'static Srgb8Encoder {
+impl Srgb8Encoder {
+    /// The code of [`srgb8_from_linear`]. Without a loop or a data-dependent branch in the range 0..1 (an
+    /// image's values jump between codes from pixel to pixel, and a mispredicted branch per value had made
+    /// encoding an image cost more than compressing it): a bucket holds at most two thresholds, so two
+    /// comparisons step from the bucket's first code to the value's.
+    #[inline]
+    pub fn code(&self, linear: f32) -> u8 {
+        let bits = linear.to_bits();
+        // Below 1.0's bits: +0 and the positive floats under 1, whose bits order as their values. Negative
+        // values, NaN and 1 or more have larger bits and are sorted out by one comparison.
+        if bits < ONE_BITS {
+            let start = self.bucket_start.get((bits >> BUCKET_SHIFT) as usize);
+            let mut code = start.copied().unwrap_or(u8::MAX);
+            code += u8::from(linear >= self.thresholds[usize::from(code)]);
+            code += u8::from(linear >= self.thresholds[usize::from(code)]);
+            code
+        } else if linear >= 1.0 {
+            u8::MAX
+        } else {
+            0
+        }
+    }
+}
+
+/// The bits of 1.0 as an `f32`.
+const ONE_BITS: u32 = 1.0f32.to_bits();
+
+/// The encoder of [`srgb8_from_linear`], built once on first use.
+pub fn srgb8_encoder() -> &'static Srgb8Encoder {
     static ENCODER: OnceLock<Srgb8Encoder> = OnceLock::new();
     ENCODER.get_or_init(|| {
-        let one = 1.0f32.to_bits();
-        let thresholds: Vec<f32> = (1..=255u8)
-            .map(|k| {
-                // Bisection over the bit patterns of [0, 1]: code(0) = 0 < k ≤ 255 = code(1).
-                let (mut lo, mut hi) = (0u32, one);
-                while hi - lo > 1 {
-                    let mid = lo + (hi - lo) / 2;
-                    if srgb8_from_formula(f32::from_bits(mid)) >= k {
-                        hi = mid;
-                    } else {
-                        lo = mid;
-                    }
+        let one = ONE_BITS;
+        let mut thresholds = [f32::INFINITY; 256];
+        for (k, t) in (1..=255u8).zip(thresholds.iter_mut()) {
+            // Bisection over the bit patterns of [0, 1]: code(0) = 0 < k ≤ 255 = code(1).
+            let (mut lo, mut hi) = (0u32, one);
+            while hi - lo > 1 {
+                let mid = lo + (hi - lo) / 2;
+                if srgb8_from_formula(f32::from_bits(mid)) >= k {
+                    hi = mid;
+                } else {
+                    lo = mid;
                 }
-                f32::from_bits(hi)
-            })
-            .collect();
+            }
+            *t = f32::from_bits(hi);
+        }
         let bucket_start = (0..=(one >> BUCKET_SHIFT))
             .map(|b| {
                 let first = f32::from_bits(b << BUCKET_SHIFT);
-                thresholds.partition_point(|&t| t <= first) as u8
+                thresholds[..255].partition_point(|&t| t <= first) as u8
             })
             .collect();
         Srgb8Encoder {
@@ -242,7 +258,7 @@ mod tests {
     fn the_table_encoder_gives_the_formula_code() {
         let encoder = srgb8_encoder();
         // Around every threshold, ulp by ulp.
-        for &t in &encoder.thresholds {
+        for &t in &encoder.thresholds[..255] {
             let bits = t.to_bits();
             for b in bits.saturating_sub(64)..=bits + 64 {
                 let x = f32::from_bits(b);
