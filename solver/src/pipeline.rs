@@ -377,12 +377,21 @@ impl ViewSeparation {
     /// The specular image `g_j · C` (linear RGB, interleaved) for the light's chromaticity `chroma`, built on
     /// demand to keep the result's memory at one scalar per pixel.
     pub fn specular_rgb(&self, chroma: [f64; 3]) -> Vec<f32> {
-        let c = chroma.map(|x| x as f32);
-        self.specular
-            .iter()
-            .flat_map(|&g| c.map(|ch| g * ch))
-            .collect()
+        let mut rgb = vec![0.0; 3 * self.specular.len()];
+        specular_rgb_into(&self.specular, chroma, &mut rgb);
+        rgb
     }
+}
+
+/// Writes the specular image `g · C` (linear RGB, interleaved) of a view's per-pixel `g` (its
+/// [`ViewSeparation::specular`], taken apart from the rest) into `rgb`, three values a pixel: a buffer of
+/// that size already held (a written image's) serves, instead of a new one.
+pub fn specular_rgb_into(g: &[f32], chroma: [f64; 3], rgb: &mut [f32]) {
+    let c = chroma.map(|x| x as f32);
+    rgb.par_chunks_exact_mut(3)
+        .zip(g.par_iter())
+        .with_min_len(4096)
+        .for_each(|(p, &g)| p.copy_from_slice(&c.map(|ch| g * ch)));
 }
 
 /// Receives each view's separation as soon as it is made, with its index and the light's chromaticity;
@@ -1837,6 +1846,32 @@ mod tests {
                 settings.variant
             );
         }
+    }
+
+    #[test]
+    fn the_specular_rgb_is_g_times_the_chromaticity_in_any_buffer() {
+        let g: Vec<f32> = (0..10_000).map(|i| (i % 97) as f32 * 0.01).collect();
+        let chroma = [0.76, 0.53, 0.36];
+        // A buffer that held another image (a written diffuse) is overwritten whole.
+        let mut rgb = vec![f32::NAN; 3 * g.len()];
+        specular_rgb_into(&g, chroma, &mut rgb);
+        for (p, &gs) in rgb.chunks_exact(3).zip(&g) {
+            for k in 0..3 {
+                assert_eq!(p[k], gs * chroma[k] as f32);
+            }
+        }
+        let vs = ViewSeparation {
+            width: 100,
+            height: 100,
+            specular: g,
+            highlight_free: Vec::new(),
+            diffuse: Vec::new(),
+            on_mesh: Vec::new(),
+            covered: 0,
+            usable: 0,
+            saturated: 0,
+        };
+        assert_eq!(vs.specular_rgb(chroma), rgb);
     }
 
     #[test]

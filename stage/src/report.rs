@@ -83,7 +83,7 @@ pub fn run(args: &ReportArgs, quiet: bool) -> Result<()> {
 /// Writes `root/hlr/report.html` and its pictures in `root/hlr/report/` for the run whose files are in `root`
 /// (the output folder, or `hlr run`'s `O.partial` before it is renamed). Returns the page's path. Thumbnails
 /// already in `root/hlr/report/` under the page's names (`hlr run` writes them as it writes each view, see
-/// [`write_view_thumbnails`]) are used as they are.
+/// [`write_view_thumbnail`]) are used as they are.
 pub fn write_report(root: &Path, gt: Option<&Path>) -> Result<PathBuf> {
     let html = root.join(REPORT_HTML);
     build_report(root, gt, &html, &root.join(REPORT_ASSETS), true)?;
@@ -254,35 +254,35 @@ fn thumbnail_file(index: usize, slot: &str) -> String {
     format!("view{index:03}-{slot}.png")
 }
 
-/// The thumbnails of one view that `hlr run` makes from the images it holds (linear light), so the page it
-/// writes at the end need not decode them again from the files (at 24 Mpixel, seconds per image).
-pub struct ViewThumbnails<'a> {
+/// One of a view's thumbnails that `hlr run` makes from the images it holds (linear light), so the page it
+/// writes at the end need not decode them again from the files (at 24 Mpixel, seconds per image). One at a
+/// time: each of a view's full-resolution images can then go as soon as its files and thumbnail are written.
+pub enum ViewThumbnail<'a> {
     /// The input image, as its file stores it.
-    pub input: &'a colmap_io::StoredImage,
+    Input(&'a colmap_io::StoredImage),
     /// The highlight-free image.
-    pub clean: &'a colmap_io::RgbImage,
+    Clean(&'a colmap_io::RgbImage),
     /// The specular part.
-    pub specular: &'a colmap_io::RgbImage,
+    Specular(&'a colmap_io::RgbImage),
 }
 
-/// Writes view `index`'s thumbnails of the input, the highlight-free image and the specular part into
-/// `assets`, under the names the page links.
-pub fn write_view_thumbnails(assets: &Path, index: usize, view: &ViewThumbnails<'_>) -> Result<()> {
-    let input = pictures::display_thumbnail_from_stored(view.input, 1.0);
-    pictures::write_png(&assets.join(thumbnail_file(index, SLOT_INPUT)), &input)?;
-    let made = [
-        (SLOT_CLEAN, view.clean, 1.0),
-        (
-            SLOT_SPECULAR,
-            view.specular,
-            pictures::SPECULAR_DISPLAY_GAIN,
+/// Writes view `index`'s thumbnail `of` into `assets`, under the name the page links.
+pub fn write_view_thumbnail(assets: &Path, index: usize, of: ViewThumbnail<'_>) -> Result<()> {
+    let (slot, thumb) = match of {
+        ViewThumbnail::Input(stored) => (
+            SLOT_INPUT,
+            pictures::display_thumbnail_from_stored(stored, 1.0),
         ),
-    ];
-    for (slot, img, gain) in made {
-        let thumb = pictures::display_thumbnail_from_linear(img, gain);
-        pictures::write_png(&assets.join(thumbnail_file(index, slot)), &thumb)?;
-    }
-    Ok(())
+        ViewThumbnail::Clean(img) => (
+            SLOT_CLEAN,
+            pictures::display_thumbnail_from_linear(img, 1.0),
+        ),
+        ViewThumbnail::Specular(img) => (
+            SLOT_SPECULAR,
+            pictures::display_thumbnail_from_linear(img, pictures::SPECULAR_DISPLAY_GAIN),
+        ),
+    };
+    pictures::write_png(&assets.join(thumbnail_file(index, slot)), &thumb)
 }
 
 const SLOT_INPUT: &str = "input";

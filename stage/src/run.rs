@@ -18,8 +18,8 @@ use colmap_io::{
 use hlr_solver::image_slot::ImageSlot;
 use hlr_solver::model::ReflectionModel;
 use hlr_solver::pipeline::{
-    separate_into, SceneInput, Separation, Settings, ViewCounts, ViewInput, ViewSeparation,
-    ViewSink,
+    separate_into, specular_rgb_into, SceneInput, Separation, Settings, ViewCounts, ViewInput,
+    ViewSeparation, ViewSink,
 };
 use hlr_solver::samples::ImageRef;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -28,7 +28,7 @@ use serde_json::json;
 
 use crate::cli::{InputEncoding, ModelArg, RunArgs};
 use crate::output::AtomicOutput;
-use crate::report::ViewThumbnails;
+use crate::report::ViewThumbnail;
 use crate::single_image::{self, LightChroma};
 
 /// One input view, decoded.
@@ -515,6 +515,10 @@ fn rgb_image(width: u32, height: u32, data: Vec<f32>) -> RgbImage {
 /// was stored (`info`), and under `hlr/` the specular image and the linear EXR of the specular and the
 /// diffuse (two at a time), and the report page's thumbnails of view `index` (`input` is its image as
 /// stored). Takes the view's images by value (they move into the files' buffers) and returns what stays of it.
+///
+/// Each full-resolution image goes as soon as its files are written, and the diffuse's buffer is the
+/// specular's RGB next: at 24 Mpixel each is 288 MB, and the first views' outputs are the run's peak of
+/// memory, beside the samples of the views still to come.
 fn write_view(
     out: &AtomicOutput,
     images_rel: &str,
@@ -525,44 +529,49 @@ fn write_view(
 ) -> Result<ViewCounts> {
     let counts = vs.counts();
     let (w, h) = (vs.width, vs.height);
-    let spec = rgb_image(w, h, vs.specular_rgb(chroma));
     let ViewSeparation {
+        specular,
         highlight_free,
         diffuse,
         ..
     } = vs;
+    let assets = out.root().join(crate::report::REPORT_ASSETS);
+    // The page's pictures cost only the page when they fail (it then makes them from the files).
+    let thumbnail = |of: ViewThumbnail<'_>| {
+        let made = std::fs::create_dir_all(&assets)
+            .with_context(|| format!("creating {}", assets.display()))
+            .and_then(|()| crate::report::write_view_thumbnail(&assets, index, of));
+        if let Err(e) = made {
+            tracing::warn!("{name}: the report page's thumbnails were not written: {e:#}");
+        }
+    };
+    let t0 = std::time::Instant::now();
+    let diffuse = rgb_image(w, h, diffuse);
+    write_exr(
+        out.file(&format!("hlr/diffuse-linear/{name}.exr"))?,
+        &diffuse,
+    )?;
+    let mut spec = diffuse;
+    specular_rgb_into(&specular, chroma, &mut spec.data);
+    drop(specular);
+    tracing::debug!(
+        view = name,
+        diffuse_exr_s = t0.elapsed().as_secs_f64(),
+        "view's diffuse EXR written"
+    );
     let (clean, spec_files) = rayon::join(
         || -> Result<()> {
             let t0 = std::time::Instant::now();
             let clean = rgb_image(w, h, highlight_free);
             write_image(out.file(&format!("{images_rel}/{name}"))?, &clean, info)?;
             let t1 = std::time::Instant::now();
-            let thumbs = ViewThumbnails {
-                input,
-                clean: &clean,
-                specular: &spec,
-            };
-            // The page's pictures cost only the page when they fail (it then makes them from the files).
-            let assets = out.root().join(crate::report::REPORT_ASSETS);
-            let made = std::fs::create_dir_all(&assets)
-                .with_context(|| format!("creating {}", assets.display()))
-                .and_then(|()| crate::report::write_view_thumbnails(&assets, index, &thumbs));
-            if let Err(e) = made {
-                tracing::warn!("{name}: the report page's thumbnails were not written: {e:#}");
-            }
-            drop(clean);
-            let t2 = std::time::Instant::now();
-            let diffuse = rgb_image(w, h, diffuse);
-            write_exr(
-                out.file(&format!("hlr/diffuse-linear/{name}.exr"))?,
-                &diffuse,
-            )?;
+            thumbnail(ViewThumbnail::Input(input));
+            thumbnail(ViewThumbnail::Clean(&clean));
             tracing::debug!(
                 view = name,
                 clean_s = (t1 - t0).as_secs_f64(),
-                thumbnails_s = (t2 - t1).as_secs_f64(),
-                diffuse_exr_s = t2.elapsed().as_secs_f64(),
-                "view's clean image, thumbnails and diffuse EXR written"
+                thumbnails_s = t1.elapsed().as_secs_f64(),
+                "view's clean image and thumbnails written"
             );
             Ok(())
         },
@@ -570,12 +579,13 @@ fn write_view(
             let t0 = std::time::Instant::now();
             write_image(out.file(&format!("hlr/specular/{name}"))?, &spec, info)?;
             let t1 = std::time::Instant::now();
+            thumbnail(ViewThumbnail::Specular(&spec));
             write_exr(out.file(&format!("hlr/specular-linear/{name}.exr"))?, &spec)?;
             tracing::debug!(
                 view = name,
                 specular_s = (t1 - t0).as_secs_f64(),
                 specular_exr_s = t1.elapsed().as_secs_f64(),
-                "view's specular image and EXR written"
+                "view's specular image, thumbnail and EXR written"
             );
             Ok(())
         },
