@@ -109,17 +109,40 @@ impl RatioInputs {
 
     /// Step 5: the median intensity ratio of each cluster's pixels with `I_range > ū` (`None`: no sample).
     fn cluster_ratios(&self, labels: &[Option<u32>], clusters: usize) -> Vec<Option<f32>> {
-        let mut samples: Vec<Vec<f32>> = vec![Vec::new(); clusters];
-        for (p, l) in self.pixels.iter().zip(labels) {
-            if let Some(k) = l.map(|k| k as usize) {
-                let (min, max) = (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]));
-                let range = max - min;
-                if range > self.mean_min {
-                    samples[k].push(max / (range + 1e-10));
-                }
-            }
-        }
-        samples
+        // Gathered in parallel, chunk by chunk: the order of a cluster's samples changes, not the value at
+        // a rank of their sorted order (`total_cmp` is a total order), so the ratios are those of a scan.
+        let gathered = self
+            .pixels
+            .par_chunks(super::PIXEL_CHUNK)
+            .zip(labels.par_chunks(super::PIXEL_CHUNK))
+            .fold(
+                || vec![Vec::new(); clusters],
+                |mut samples: Vec<Vec<f32>>, (pixels, labels)| {
+                    for (p, l) in pixels.iter().zip(labels) {
+                        if let Some(k) = l.map(|k| k as usize) {
+                            let (min, max) = (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]));
+                            let range = max - min;
+                            if range > self.mean_min {
+                                samples[k].push(max / (range + 1e-10));
+                            }
+                        }
+                    }
+                    samples
+                },
+            )
+            .reduce(
+                || vec![Vec::new(); clusters],
+                |mut a, b| {
+                    for (x, mut y) in a.iter_mut().zip(b) {
+                        if x.len() < y.len() {
+                            std::mem::swap(x, &mut y);
+                        }
+                        x.append(&mut y);
+                    }
+                    a
+                },
+            );
+        gathered
             .into_iter()
             .map(|mut r| {
                 if r.is_empty() {
