@@ -34,6 +34,7 @@ use crate::ratio_cue::{fused_specular, ratio_specular_from_image};
 use crate::reduce::scatter_to_vertices;
 use crate::robust::{
     chroma_from_cross_view, chroma_from_residuals, robust_separation, RobustResult, RobustSettings,
+    RobustStart,
 };
 use crate::samples::{
     fine_samples_from_coarse, subsampled, view_samples_and_faces_from_raster, SampleFaces,
@@ -860,7 +861,10 @@ fn robust_stage(
             ..rs
         };
         // The previous pass's g goes before the next pass starts (a scalar per sample of every view).
-        let start = std::mem::take(&mut result.diffuse);
+        let start = RobustStart {
+            diffuse: std::mem::take(&mut result.diffuse),
+            global: result.global,
+        };
         drop(result);
         result = robust_separation(&fine, chroma, &warm, Some(start), &mut on_round);
         history.append(&mut result.history);

@@ -78,6 +78,8 @@ pub struct RobustResult {
     /// The objective before every round and at the end: `data` the mean Huber residual, `nn` the L1 prior
     /// `2μ mean g`, `osp` 0; `total` their sum.
     pub history: Vec<EnergyTerms>,
+    /// The mean of every observation (the diffuse of vertices no sample sees): a [`RobustStart`] passes it on.
+    pub global: [f64; 3],
 }
 
 /// The `g ≥ 0` minimising `(⟨r, C⟩ − g)² + 2μ g` for a unit `C`: the residual along `C` soft-thresholded by
@@ -881,37 +883,47 @@ pub fn chroma_from_residuals(
     (len > 0.0 && len.is_finite()).then(|| sum.map(|x| x / len))
 }
 
+/// Where a [`robust_separation`] starts again from an earlier one's end (a pass under a corrected
+/// chromaticity): its diffuse, and the mean of every observation, which does not depend on the pass.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobustStart {
+    /// Diffuse radiance per (fine) vertex.
+    pub diffuse: Vec<[f32; 3]>,
+    /// [`RobustResult::global`] of the earlier pass.
+    pub global: [f64; 3],
+}
+
 /// Runs the alternation (see the module documentation) for a unit chromaticity `chroma`, from the mean of
-/// every vertex's observations or from the diffuse `start` (one per vertex).
+/// every vertex's observations or from `start` (a diffuse per vertex and the observations' mean).
 pub fn robust_separation(
     problem: &Problem,
     chroma: [f64; 3],
     settings: &RobustSettings,
-    start: Option<Vec<[f32; 3]>>,
+    start: Option<RobustStart>,
     on_round: &mut dyn FnMut(usize, &EnergyTerms),
 ) -> RobustResult {
     let mu = settings.prior;
     let total = problem.usable().max(1) as f64;
     // The mean of all observations gives the fallback of unseen vertices and, without `start`, the first
-    // diffuse; its sums (four f64 per fine vertex) go before the rounds.
-    let (global, mut diffuse) = {
-        let all = vertex_means(problem, |_, v, s| (v.rgb(s).map(f64::from), 1.0));
-        let s = all.iter().fold([0.0f64; 4], |mut a, b| {
-            for k in 0..4 {
-                a[k] += f64::from(b[k]);
-            }
-            a
-        });
-        let global = [0, 1, 2].map(|k| s[k] / s[3].max(1e-9));
-        let diffuse = match start {
-            Some(d) if d.len() == problem.vertex_count() => d,
-            _ => {
-                let mut d = vec![[0.0; 3]; problem.vertex_count()];
-                normalise_into(&all, global, &mut d);
-                d
-            }
-        };
-        (global, diffuse)
+    // diffuse; its sums (four f64 per fine vertex) go before the rounds. A start holds both: the sums are
+    // a scatter of every sample, a second at 24 Mpixel a view, and give the same values again.
+    let (global, mut diffuse) = match start {
+        Some(RobustStart { diffuse, global }) if diffuse.len() == problem.vertex_count() => {
+            (global, diffuse)
+        }
+        _ => {
+            let all = vertex_means(problem, |_, v, s| (v.rgb(s).map(f64::from), 1.0));
+            let s = all.iter().fold([0.0f64; 4], |mut a, b| {
+                for k in 0..4 {
+                    a[k] += f64::from(b[k]);
+                }
+                a
+            });
+            let global = [0, 1, 2].map(|k| s[k] / s[3].max(1e-9));
+            let mut d = vec![[0.0; 3]; problem.vertex_count()];
+            normalise_into(&all, global, &mut d);
+            (global, d)
+        }
     };
     let mut history = Vec::with_capacity(settings.iterations + 1);
 
@@ -995,6 +1007,7 @@ pub fn robust_separation(
         diffuse,
         g,
         history,
+        global,
     }
 }
 
@@ -1184,6 +1197,54 @@ mod tests {
         walk_rows(&pixels[5..], width, |k, x, y| tail.push((k + 5, x, y)));
         assert_eq!(tail, want[5..]);
         walk_rows(&[], width, |_, _, _| panic!("no pixels, no calls"));
+    }
+
+    #[test]
+    fn a_warm_start_carries_the_observations_mean_it_would_recompute() {
+        let problem = crate::test_scene::problem_with_random_images(5, 2, 3, 64);
+        let settings = RobustSettings {
+            iterations: 2,
+            ..RobustSettings::default()
+        };
+        let c1 = [0.6f64, 0.6, 0.52];
+        let n1 = (c1[0] * c1[0] + c1[1] * c1[1] + c1[2] * c1[2]).sqrt();
+        let c1 = c1.map(|x| x / n1);
+        let cold = robust_separation(&problem, c1, &settings, None, &mut |_, _| {});
+        // The mean of every observation: each sample's weights sum to one, so it is the samples' mean.
+        let (mut sum, mut n) = ([0.0f64; 3], 0.0);
+        for view in &problem.views {
+            for s in 0..view.len() {
+                for (acc, v) in sum.iter_mut().zip(view.rgb(s)) {
+                    *acc += f64::from(v);
+                }
+                n += 1.0;
+            }
+        }
+        for (g, acc) in cold.global.iter().zip(sum) {
+            assert!((g - acc / n).abs() < 1e-5, "{:?}", cold.global);
+        }
+        // It depends on no pass: a run under another chromaticity finds it bit for bit.
+        let other = robust_separation(
+            &problem,
+            [1.0 / 3f64.sqrt(); 3],
+            &settings,
+            None,
+            &mut |_, _| {},
+        );
+        assert_eq!(other.global, cold.global);
+        // A warm start passes it on, and one of the wrong size starts cold.
+        let start = RobustStart {
+            diffuse: cold.diffuse.clone(),
+            global: cold.global,
+        };
+        let warm = robust_separation(&problem, c1, &settings, Some(start), &mut |_, _| {});
+        assert_eq!(warm.global, cold.global);
+        let wrong = RobustStart {
+            diffuse: vec![[0.5; 3]; 3],
+            global: [9.0; 3],
+        };
+        let again = robust_separation(&problem, c1, &settings, Some(wrong), &mut |_, _| {});
+        assert_eq!(again, cold);
     }
 
     #[test]
