@@ -166,11 +166,10 @@ const ONE_BITS: u32 = 1.0f32.to_bits();
 pub fn srgb8_encoder() -> &'static Srgb8Encoder {
     static ENCODER: OnceLock<Srgb8Encoder> = OnceLock::new();
     ENCODER.get_or_init(|| {
-        let one = ONE_BITS;
         let mut thresholds = [f32::INFINITY; 256];
         for (k, t) in (1..=255u8).zip(thresholds.iter_mut()) {
             // Bisection over the bit patterns of [0, 1]: code(0) = 0 < k ≤ 255 = code(1).
-            let (mut lo, mut hi) = (0u32, one);
+            let (mut lo, mut hi) = (0u32, ONE_BITS);
             while hi - lo > 1 {
                 let mid = lo + (hi - lo) / 2;
                 if srgb8_from_formula(f32::from_bits(mid)) >= k {
@@ -181,7 +180,7 @@ pub fn srgb8_encoder() -> &'static Srgb8Encoder {
             }
             *t = f32::from_bits(hi);
         }
-        let bucket_start = (0..=(one >> BUCKET_SHIFT))
+        let bucket_start = (0..=(ONE_BITS >> BUCKET_SHIFT))
             .map(|b| {
                 let first = f32::from_bits(b << BUCKET_SHIFT);
                 thresholds[..255].partition_point(|&t| t <= first) as u8

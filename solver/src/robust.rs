@@ -906,7 +906,7 @@ pub fn robust_separation(
     let total = problem.usable().max(1) as f64;
     // The mean of all observations gives the fallback of unseen vertices and, without `start`, the first
     // diffuse; its sums (four f64 per fine vertex) go before the rounds. A start holds both: the sums are
-    // a scatter of every sample, a second at 24 Mpixel a view, and give the same values again.
+    // a scatter of every sample (a second or more at 12 views of 24 Mpixel) and would give the same again.
     let (global, mut diffuse) = match start {
         Some(RobustStart { diffuse, global }) if diffuse.len() == problem.vertex_count() => {
             (global, diffuse)
