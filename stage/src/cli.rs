@@ -75,6 +75,11 @@ pub struct SynthArgs {
     /// RMS of the low-frequency noise on the rough mesh, in metres.
     #[arg(long, default_value_t = 0.0008)]
     pub mesh_noise: f64,
+    /// The sensor noise's standard deviation, as a multiple of a native sensor pixel's (1). A capture
+    /// resized F times down before the stage, as the paper's 800×400 crops of 24-Mpixel photographs were,
+    /// averages F² pixels into one: 1/F.
+    #[arg(long, default_value_t = 1.0)]
+    pub noise_scale: f64,
     /// Target covered pixels per rough-mesh vertex per view (sets the rough mesh's vertex count).
     #[arg(long, conflicts_with = "rough_vertices")]
     pub pixels_per_vertex: Option<f64>,

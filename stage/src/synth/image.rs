@@ -57,6 +57,9 @@ pub struct SceneRef<'a> {
     pub rays: &'a [[f64; 3]],
     /// The capture's seed.
     pub seed: u64,
+    /// The sensor noise's standard deviation relative to a native pixel's ([`READ_NOISE_SIGMA`],
+    /// [`SHOT_NOISE_GAIN`]): `1/F` for a capture resized `F` times down, which averages `F²` pixels.
+    pub noise_scale: f64,
 }
 
 /// One rendered view, linear RGB interleaved, row-major, top row first.
@@ -239,8 +242,8 @@ pub fn render_view(
     let mut input: Vec<f32> = diffuse.iter().zip(&specular).map(|(d, s)| d + s).collect();
     add_sensor_noise(
         &mut input,
-        READ_NOISE_SIGMA,
-        SHOT_NOISE_GAIN,
+        READ_NOISE_SIGMA * scene.noise_scale,
+        SHOT_NOISE_GAIN * scene.noise_scale * scene.noise_scale,
         derive_seed(scene.seed, 0x4E4F_4953_0000 ^ index as u64),
     );
     let input8 = input.par_iter().map(|&v| srgb8_from_linear(v)).collect();

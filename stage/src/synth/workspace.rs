@@ -2,6 +2,9 @@
 //!
 //! # Layout of `W`
 //! - `images/camNN.png`: the input views, 8-bit sRGB, sensor noise, highlights clipping where they do.
+//!   The noise is a native sensor pixel's by default; `--noise-scale 1/F` gives that of photographs
+//!   resized F times down before the stage (F² pixels averaged into one), as the paper's 800×400 crops of
+//!   24-Mpixel photographs were: its quality figures (SSIM 0.98) are on such images.
 //! - `sparse/0/{cameras,images,points3D}.bin` (and `rigs.bin`, `frames.bin` for `--format colmap4`): the
 //!   true poses, one shared camera (id 1), image ids 1..N in name order, and a few thousand true surface
 //!   points, each seen (depth-tested against the raster) in at least two views, with their observations
@@ -98,6 +101,8 @@ pub struct Settings {
     pub chroma: [f64; 3],
     /// RMS of the rough mesh's perturbation (metres).
     pub mesh_noise: f64,
+    /// The sensor noise's standard deviation relative to a native pixel's.
+    pub noise_scale: f64,
     /// The rough mesh's density.
     pub rough: RoughDensity,
     /// Triangles of the true head.
@@ -135,6 +140,12 @@ impl Settings {
                 args.mesh_noise
             );
         }
+        if !(args.noise_scale.is_finite() && (0.0..=4.0).contains(&args.noise_scale)) {
+            bail!(
+                "--noise-scale {}: must be between 0 and 4",
+                args.noise_scale
+            );
+        }
         let rough = match (args.pixels_per_vertex, args.rough_vertices) {
             (Some(p), _) if !(p.is_finite() && p > 0.0) => {
                 bail!("--pixels-per-vertex {p}: must be a positive number")
@@ -162,6 +173,7 @@ impl Settings {
             light_color: args.light_color.clone(),
             chroma,
             mesh_noise: args.mesh_noise,
+            noise_scale: args.noise_scale,
             rough,
             triangles: args.triangles,
             lens,
@@ -351,6 +363,7 @@ pub fn write_workspace(settings: &Settings, out: &AtomicOutput, quiet: bool) -> 
         camera,
         rays: &rays,
         seed,
+        noise_scale: settings.noise_scale,
     };
 
     // The rough mesh's density needs the head's coverage of every view.
@@ -631,8 +644,9 @@ pub fn write_workspace(settings: &Settings, out: &AtomicOutput, quiet: bool) -> 
             "specular": "C * sum_i E_i (n.l_i) GGX(D, Smith G, Schlick F, f0 0.028), per-point roughness and strength, pore-bumped normal, alpha widened by each light's angular radius",
         },
         "sensor_noise": {
-            "read_sigma": READ_NOISE_SIGMA,
-            "shot_gain": SHOT_NOISE_GAIN,
+            "read_sigma": READ_NOISE_SIGMA * settings.noise_scale,
+            "shot_gain": SHOT_NOISE_GAIN * settings.noise_scale * settings.noise_scale,
+            "noise_scale": settings.noise_scale,
             "model": "Gaussian, variance read_sigma^2 + shot_gain * linear value, input images only",
         },
         "saturation": {
@@ -794,6 +808,7 @@ mod tests {
             arc_deg: 120.0,
             light_color: "warm".into(),
             mesh_noise: 0.0008,
+            noise_scale: 1.0,
             pixels_per_vertex: None,
             rough_vertices: None,
             triangles: 6000,
@@ -921,6 +936,61 @@ mod tests {
         // The default lights clip some highlights in 8 bits.
         assert!(summary.saturated_percent > 0.0, "{summary:?}");
         assert!(summary.saturated_percent < 10.0, "{summary:?}");
+    }
+
+    /// RMS difference, in 8-bit codes, between the input images and the sRGB encode of the noiseless
+    /// render, over the channels of every view whose render is below 0.9 linear (no clipping).
+    fn input_noise_codes(ws: &Path, views: usize) -> f64 {
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for v in 0..views {
+            let name = format!("cam{v:02}");
+            let render = ws.join(format!("ground_truth/render-linear/{name}.exr"));
+            let (r, _) = read_image(render, Encoding::Linear).unwrap();
+            let input = ws.join(format!("images/{name}.png"));
+            let (input, _) = read_image(input, Encoding::Srgb).unwrap();
+            for (&x, &y) in r.data.iter().zip(&input.data) {
+                if x < 0.9 {
+                    let enc = |x: f32| f64::from(colmap_io::srgb_from_linear(x.clamp(0.0, 1.0)));
+                    let d = (enc(y) - enc(x)) * 255.0;
+                    sum += d * d;
+                    n += 1;
+                }
+            }
+        }
+        (sum / n as f64).sqrt()
+    }
+
+    #[test]
+    fn the_noise_scale_scales_the_sensor_noise_and_nothing_else() {
+        let t = tempfile::tempdir().unwrap();
+        let at = |scale: f64| {
+            let args = SynthArgs {
+                noise_scale: scale,
+                ..small_args(t.path().join(format!("n{scale}")))
+            };
+            synth(&args, 2);
+            let read = |p: &str| std::fs::read(args.out.join(p)).unwrap();
+            let gt = read("ground_truth/diffuse/cam01.png");
+            let meta: serde_json::Value =
+                serde_json::from_slice(&read("ground_truth/meta.json")).unwrap();
+            let noise = input_noise_codes(&args.out, args.views);
+            (noise, gt, meta["sensor_noise"]["read_sigma"].as_f64())
+        };
+        let (full, gt_full, read_full) = at(1.0);
+        let (half, gt_half, read_half) = at(0.5);
+        let (none, gt_none, _) = at(0.0);
+        assert!(
+            gt_full == gt_half && gt_half == gt_none,
+            "the ground truth is noiseless"
+        );
+        assert_eq!(read_full, Some(READ_NOISE_SIGMA));
+        assert_eq!(read_half, Some(READ_NOISE_SIGMA / 2.0));
+        // Without noise only the 8-bit rounding is left (uniform: 1/√12 ≈ 0.29 of a code).
+        assert!(none < 0.35, "{none}");
+        // Half the noise, plus the same rounding: about half the difference from the render.
+        let (fs, hs) = (full * full - none * none, half * half - none * none);
+        let ratio = (hs / fs).sqrt();
+        assert!((0.4..0.6).contains(&ratio), "{full} {half} {none}: {ratio}");
     }
 
     #[test]
@@ -1065,6 +1135,10 @@ mod tests {
             },
             SynthArgs {
                 mesh_noise: -1.0,
+                ..base.clone()
+            },
+            SynthArgs {
+                noise_scale: f64::NAN,
                 ..base.clone()
             },
             SynthArgs {
