@@ -8,8 +8,13 @@ Every number comes from `hlr synth`, `hlr run` and `hlr eval --json` run here; n
   Table 4: 2 to 12 views.
   --cues (default variant): two more rows, the default's cross-view cue alone (`--ratio-weight 0`) and the
   intensity ratio alone under the multi-view light (`--method shen2013 --light-chroma multiview`).
+  --paper-rows (default variant): the paper's method beside it (`--variant paper`: stage 1 alone, both stages
+  to the stopping rule, and both stages stopped at 20 iterations).
+  --oracle: a perfect removal that keeps the camera's noise (scripts/oracle.py), the floor of any removal.
+  --noise-scale S: `hlr synth --noise-scale S`, the sensor noise of a capture resized 1/S times down (the
+  paper's 800x400 crops of 24-Mpixel photographs were; 1, the default, is a native sensor pixel's).
 Usage: scripts/evaluate.sh [--out DIR] [--seeds 1,2,3] [--lights warm,cool] [--ppv 4] [--views-table]
-       [--variant paper|robust] [--cues] [--width W --height H]
+       [--variant paper|robust] [--cues] [--paper-rows] [--oracle] [--noise-scale S] [--width W --height H]
 """
 
 from __future__ import annotations
@@ -34,12 +39,21 @@ def hlr(*args) -> str:
     return p.stdout
 
 
-def synth(out: Path, seed: int, light: str, ppv: float, views: int, w: int, h: int) -> Path:
-    ws = out / f"ws-s{seed}-{light}-ppv{ppv:g}-v{views}"
+def synth(out: Path, seed: int, light: str, ppv: float, views: int, w: int, h: int, noise: float) -> Path:
+    ws = out / (f"ws-s{seed}-{light}-ppv{ppv:g}-v{views}" + (f"-n{noise:g}" if noise != 1.0 else ""))
     if not (ws / "ground_truth/meta.json").exists():
         hlr("synth", "--out", ws, "--seed", seed, "--light-color", light, "--pixels-per-vertex", ppv,
-            "--views", views, "--width", w, "--height", h, "--quiet", "--overwrite")
+            "--views", views, "--width", w, "--height", h, "--noise-scale", noise, "--quiet", "--overwrite")
     return ws
+
+
+def oracle(ws: Path) -> dict:
+    out = ws.parent / f"{ws.name}-oracle"
+    p = subprocess.run([sys.executable, str(REPO / "scripts/oracle.py"), str(ws), str(out)], capture_output=True,
+                       text=True)
+    if p.returncode != 0:
+        sys.exit(f"scripts/oracle.py {ws} failed:\n{p.stderr}")
+    return score(out, ws)
 
 
 def score(pred: Path, ws: Path) -> dict:
@@ -78,6 +92,9 @@ def main() -> None:
     ap.add_argument("--ablations", action="store_true", help="Table 3")
     ap.add_argument("--views-table", action="store_true", help="Table 4")
     ap.add_argument("--cues", action="store_true", help="rows for each cue of the default alone")
+    ap.add_argument("--paper-rows", action="store_true", help="rows for the paper's method beside the default")
+    ap.add_argument("--oracle", action="store_true", help="a row for a perfect removal that keeps the noise")
+    ap.add_argument("--noise-scale", type=float, default=1.0, help="hlr synth --noise-scale")
     a = ap.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
     vflag = ["--variant", a.variant] if a.variant else []
@@ -85,11 +102,19 @@ def main() -> None:
     cross_only, ratio_only = "cross-view cue alone (--ratio-weight 0)", "intensity ratio alone (shen2013, multi-view C)"
     if a.cues:
         rows[cross_only], rows[ratio_only] = [], []
+    paper_rows = {"paper stage 1 (--variant paper --model mirror)": ["--model", "mirror"],
+                  "paper stage 2 (--variant paper)": [],
+                  "paper, 20 iterations per stage (--max-iters 20)": ["--max-iters", "20"]}
+    if a.paper_rows:
+        rows |= {k: [] for k in paper_rows}
+    perfect = "perfect removal, noise kept (scripts/oracle.py)"
+    if a.oracle:
+        rows[perfect] = []
     abl = {"full loss": [], "mirror init only": [], "w/o mirror init": [], "w/o OSP": [], "w/o NN": []}
     chroma, times = [], []
     cases = [(int(s), l) for s in a.seeds.split(",") for l in a.lights.split(",")]
     for seed, light in cases:
-        ws = synth(a.out, seed, light, a.ppv, 12, a.width, a.height)
+        ws = synth(a.out, seed, light, a.ppv, 12, a.width, a.height, a.noise_scale)
         rows["do-nothing (input)"].append(score(ws / "images", ws))
         m, _ = run(ws, "mirror", "--model", "mirror", *vflag)
         d, rep = run(ws, "full", *vflag)
@@ -98,6 +123,11 @@ def main() -> None:
         if a.cues:
             rows[cross_only].append(run(ws, "cross", "--ratio-weight", "0", *vflag)[0])
             rows[ratio_only].append(run(ws, "ratio", "--method", "shen2013", "--light-chroma", "multiview")[0])
+        if a.paper_rows:
+            for i, (name, flags) in enumerate(paper_rows.items()):
+                rows[name].append(run(ws, f"paper{i}", "--variant", "paper", *flags)[0])
+        if a.oracle:
+            rows[perfect].append(oracle(ws))
         chroma.append(chroma_error_deg(rep, ws))
         times.append(rep["wall_s"])
         if a.ablations:
@@ -121,7 +151,8 @@ def main() -> None:
                   f"{f('ssim','sd'):.4f} | {f('ssim','rsd'):.3f} |")
 
     where = (f"{len(cases)} workspaces (seeds {a.seeds}; light {a.lights}), 12 views {a.width}x{a.height}, "
-             f"rough mesh at {a.ppv:g} covered pixels per vertex; per-workspace scores averaged")
+             f"rough mesh at {a.ppv:g} covered pixels per vertex, sensor noise x{a.noise_scale:g}; "
+             "per-workspace scores averaged")
     table(f"Tables 1-2 ({where}; variant {a.variant or 'default'})", rows)
     print(f"\nEstimated chromaticity error: mean {mean(chroma):.2f} deg, max {max(chroma):.2f} deg; "
           f"full run wall time mean {mean(times):.1f} s")
@@ -132,7 +163,7 @@ def main() -> None:
         print("| views | input RMSEx100 | Ours D. RMSEx100 | input SSIM | Ours D. SSIM |")
         print("| ---: | ---: | ---: | ---: | ---: |")
         for n in (2, 4, 6, 8, 12):
-            ws = synth(a.out, cases[0][0], cases[0][1], a.ppv, n, a.width, a.height)
+            ws = synth(a.out, cases[0][0], cases[0][1], a.ppv, n, a.width, a.height, a.noise_scale)
             i = score(ws / "images", ws)
             d, _ = run(ws, "full", *vflag)
             print(f"| {n} | {i['rmse_x100']['mean']:.3f} | {d['rmse_x100']['mean']:.3f} | {i['ssim']['mean']:.4f} | "
