@@ -5,7 +5,12 @@ default (robust) variant beats both of its stages and the input, with a smaller 
 The issue's RMSE bar (at most 50% of the input's) is asserted; its SSIM bar (at least 0.97) is not: on this data
 no removal reaches it, not even a perfect one that keeps the camera's noise (EVALUATION.md gives the figures).
 The default also beats its own cross-view cue alone (`--ratio-weight 0`): the intensity-ratio cue it fuses in
-is what takes the sheen every view shares."""
+is what takes the sheen every view shares.
+
+The last tests hold every bar, SSIM included, on captures with the sensor noise of images resized 2x down
+(`hlr synth --noise-scale 0.5`), as the paper's 800x400 crops of 24-Mpixel photographs were: on a fine mesh
+(4 covered pixels per vertex: at most 40% of the input's RMSE, the solver issue's bar) and on the Poisson-like
+one (17: at most 50%, the robust variant's)."""
 
 from __future__ import annotations
 
@@ -29,27 +34,31 @@ def scores(hlr, pred, ws) -> dict:
     return json.loads(run_hlr(hlr, "eval", "--pred", pred, "--gt", ws / "ground_truth", "--json").stdout)
 
 
-@pytest.fixture(scope="module")
-def results(hlr, ws):
+def chroma_deg(true, est) -> float:
+    dot = sum(a * b for a, b in zip(true, est)) / math.hypot(*true) / math.hypot(*est)
+    return math.degrees(math.acos(min(1.0, dot)))
+
+
+def scored_runs(hlr, ws, runs: dict) -> dict:
+    """The input's scores and, per named `hlr run` flags, the output's with its chromaticity error."""
     out = {"input": scores(hlr, ws / "images", ws)}
-    for name, flags in {
-        "paper1": ["--variant", "paper", "--model", "mirror"],
-        "paper2": ["--variant", "paper"],
-        "robust": [],
-        "cross": ["--ratio-weight", "0"],
-    }.items():
+    true = json.loads((ws / "ground_truth/meta.json").read_text())["lighting"]["chromaticity"]
+    for name, flags in runs.items():
         o = ws.parent / name
         rep = json.loads(run_hlr(hlr, "run", "--workspace", ws, "--out", o, "--quiet", "--json", *flags).stdout)
-        out[name] = scores(hlr, o, ws) | {"chroma": rep["chromaticity"]}
-    true = json.loads((ws / "ground_truth/meta.json").read_text())["lighting"]["chromaticity"]
-    for name in ("paper1", "paper2", "robust", "cross"):
-        est = out[name]["chroma"]
-        dot = sum(a * b for a, b in zip(true, est)) / math.hypot(*true) / math.hypot(*est)
-        out[name]["chroma_deg"] = math.degrees(math.acos(min(1.0, dot)))
-    print("\n" + "\n".join(f"{k}: RMSEx100 {v['rmse_x100']['mean']:.3f} SSIM {v['ssim']['mean']:.4f} "
-                           f"RSD {v['rmse_x100']['rsd']:.2f} chroma {v.get('chroma_deg', float('nan')):.2f} deg"
-                           for k, v in out.items()))
+        out[name] = scores(hlr, o, ws) | {"chroma_deg": chroma_deg(true, rep["chromaticity"])}
+    print(f"\n{ws}:\n" + "\n".join(
+        f"{k}: RMSEx100 {v['rmse_x100']['mean']:.3f} SSIM {v['ssim']['mean']:.4f} SD {v['rmse_x100']['sd']:.3f} "
+        f"RSD {v['rmse_x100']['rsd']:.2f} chroma {v.get('chroma_deg', float('nan')):.2f} deg" for k, v in out.items()))
     return out
+
+
+PAPER = {"paper1": ["--variant", "paper", "--model", "mirror"], "paper2": ["--variant", "paper"]}
+
+
+@pytest.fixture(scope="module")
+def results(hlr, ws):
+    return scored_runs(hlr, ws, PAPER | {"robust": [], "cross": ["--ratio-weight", "0"]})
 
 
 def test_paper_stage2_reproduces_the_failure(results):
@@ -76,6 +85,38 @@ def test_the_ratio_cue_improves_on_the_cross_view_cue_alone(results):
 def test_default_finds_the_light_colour(results):
     assert results["robust"]["chroma_deg"] < 2.0
     assert results["paper1"]["chroma_deg"] > results["robust"]["chroma_deg"]
+
+
+RESIZED_BARS = {4: 0.40, 17: 0.50}  # the default's RMSE at most this share of the input's, per px/vertex
+
+
+@pytest.fixture(scope="module", params=sorted(RESIZED_BARS), ids=lambda p: f"{p}ppv")
+def resized(hlr, tmp_path_factory, request):
+    """Scores on a capture with the noise of images resized 2x down, at `request.param` px/vertex."""
+    ppv = request.param
+    ws = tmp_path_factory.mktemp(f"resized{ppv}") / "ws"
+    run_hlr(hlr, "synth", "--out", ws, "--views", 8, "--width", 360, "--height", 480, "--seed", 1,
+            "--light-color", "warm", "--pixels-per-vertex", ppv, "--noise-scale", 0.5, "--quiet")
+    # paper1 is stage 1 alone of either variant (`--model mirror` runs the same stage in both).
+    return scored_runs(hlr, ws, {"robust": []} | PAPER) | {"ppv": ppv}
+
+
+def test_on_resized_captures_the_default_meets_every_bar(resized):
+    r, i = resized["robust"], resized["input"]
+    assert r["rmse_x100"]["mean"] <= RESIZED_BARS[resized["ppv"]] * i["rmse_x100"]["mean"]
+    assert r["ssim"]["mean"] >= 0.97
+    assert r["rmse_x100"]["sd"] < i["rmse_x100"]["sd"]
+    assert r["rmse_x100"]["rsd"] < i["rmse_x100"]["rsd"]
+    assert r["chroma_deg"] < 2.0
+    for other in ("paper1", "paper2"):
+        assert r["rmse_x100"]["mean"] < resized[other]["rmse_x100"]["mean"], other
+        assert r["ssim"]["mean"] > resized[other]["ssim"]["mean"], other
+
+
+def test_on_resized_captures_the_paper_stage2_still_fails(resized):
+    p1, p2 = resized["paper1"], resized["paper2"]
+    assert p2["rmse_x100"]["mean"] > p1["rmse_x100"]["mean"]
+    assert p2["rmse_x100"]["mean"] > resized["input"]["rmse_x100"]["mean"]
 
 
 def test_single_image_methods_run_without_a_mesh(hlr, ws, tmp_path):
