@@ -1698,11 +1698,13 @@ mod tests {
              (cross-view cue alone {cross}); C {angle:.2}°"
         );
         // The cross-view cue alone removes most of the highlight. This scene's vertices have random colours,
-        // which the intensity-ratio cue misjudges (its clusters mix them), so the default's fusion is
-        // worse here than the cross-view cue alone (on faces it is better: tests/test_quality.py), but the
-        // gate to the cross-view support keeps it well below the input.
+        // which the intensity-ratio cue misjudges (its clusters mix them): uncapped, it would call part of
+        // that colour specular. The gate to the cross-view support and the cap at a few times the
+        // cross-view cue keep the default's fusion as good as the cross-view cue alone here (on faces it is
+        // better: tests/test_quality.py).
         assert!(cross < 0.75 * before, "{cross} vs input {before}");
-        assert!(robust < 0.85 * before, "{robust} vs input {before}");
+        assert!(robust < 0.75 * before, "{robust} vs input {before}");
+        assert!(robust < 1.05 * cross, "{robust} vs cross-view cue alone {cross}");
         assert!(robust < paper, "{robust} vs paper {paper}");
         assert!(angle < 2.0, "C off by {angle}°");
         assert_eq!(out.stages.len(), 2);

@@ -9,9 +9,18 @@
 //! cluster, so it finds the common sheen and ignores brightness changes of the surface's own colour; but it
 //! misjudges pixels whose colour is off their cluster's. The two err on different pixels: on the synthetic
 //! faces the correlation of their errors is 0.24-0.42, and their mean has about a fifth less squared error
-//! than the better of the two (EVALUATION.md, "Two cues of the specular"). The fusion is that mean, with
-//! a weight `w` for the ratio cue (`g = (1 − w) g_cross + w g_ratio`; 0.5 by default: the measured
-//! optimum over `w` is flat between 0.4 and 0.5).
+//! than the better of the two (EVALUATION.md, "Two cues of the specular"). The fusion is a weighted mean,
+//! `g = (1 − w) g_cross + w min(g_ratio, k g_cross + b)`, with the ratio cue capped at `k = 3` times the
+//! cross-view cue plus `b = 0.05` and a weight `w = 0.8` by default.
+//!
+//! Why the cap: where the surface's own colour varies (texture, or the random colours of `pipeline.rs`'s
+//! test scene) the ratio method calls part of the texture specular, far above anything the views disagree
+//! on; a highlight the cross-view cue sees at `c` is rarely more than a few times `c` once the sheen every
+//! view shares is added. Capped, the ratio cue can be trusted more: without the cap the measured optimum
+//! over `w` was flat at 0.4-0.5 and weights above 0.65 made a many-coloured scene worse than its input;
+//! with it, 0.8 is better on every synthetic face and on that scene (EVALUATION.md, "Two cues of the
+//! specular"). The floor `b` lets the ratio cue add a faint sheen where the cross-view cue finds almost
+//! none; without it the faces keep the sheen that every view shares.
 //!
 //! The ratio method runs on the whole view (its statistics, the mean minimum and the clusters, are those of
 //! the image, as the method is published); only the covered pixels' `g` is fused.
@@ -23,7 +32,24 @@ use crate::robust::blurred_over_samples;
 use crate::samples::{ViewImage, ViewSamples};
 
 /// The default weight of the ratio cue in the fused specular.
-pub const DEFAULT_RATIO_WEIGHT: f64 = 0.5;
+pub const DEFAULT_RATIO_WEIGHT: f64 = 0.8;
+
+/// The ratio cue is capped at `RATIO_CAP_FACTOR · g_cross + RATIO_CAP_FLOOR` before the fusion.
+pub const RATIO_CAP_FACTOR: f32 = 3.0;
+/// The floor of that cap (linear, along the unit light colour): the sheen the ratio cue may add where the
+/// cross-view cue finds none.
+pub const RATIO_CAP_FLOOR: f32 = 0.05;
+
+/// The ratio cue `ratio` capped by the cross-view cue `cross` of the same pixel: `min(ratio, k·cross + b)`.
+///
+/// ```
+/// use hlr_solver::ratio_cue::ratio_capped_by_cross;
+/// assert_eq!(ratio_capped_by_cross(0.02, 0.0), 0.02); // below the floor: kept
+/// assert!((ratio_capped_by_cross(0.5, 0.1) - 0.35).abs() < 1e-6); // capped at 3 · 0.1 + 0.05
+/// ```
+pub fn ratio_capped_by_cross(ratio: f32, cross: f32) -> f32 {
+    ratio.min(RATIO_CAP_FACTOR * cross + RATIO_CAP_FLOOR)
+}
 
 /// The intensity-ratio specular of every sample of `view`, along the unit `chroma`: Shen 2013 on the view's
 /// linear image balanced by `chroma`, its (light-coloured) specular projected on `chroma`.
@@ -50,8 +76,8 @@ pub const SUPPORT_SIGMA: f64 = 4.0;
 /// Blurred support at or above which the ratio cue has its full weight (linearly less below).
 pub const SUPPORT_FULL: f64 = 0.05;
 
-/// The fused specular of one view: `(1 − w_x) · cross + w_x · ratio`, sample by sample, with `w_x = w`
-/// near the cross-view cue's highlights and falling to 0 away from them (`w` clamped to `[0, 1]`).
+/// The fused specular of one view: `(1 − w_x) · cross + w_x · min(ratio, k · cross + b)`
+/// ([`ratio_capped_by_cross`]), sample by sample, with `w_x = w` near the cross-view cue's highlights and falling to 0 away from them (`w` clamped to `[0, 1]`).
 ///
 /// Why the gate: the ratio method separates every pixel by its colour alone, so on a surface of many
 /// colours (its clusters then mix chromaticities) it calls half of each cluster specular, highlights or
@@ -72,7 +98,7 @@ pub fn fused_specular(view: &ViewSamples, cross: &[f32], ratio: &[f32], weight: 
         .zip(near)
         .map(|((&c, &r), n)| {
             let wx = (w * (f64::from(n) / SUPPORT_FULL).min(1.0)) as f32;
-            (1.0 - wx) * c + wx * r
+            (1.0 - wx) * c + wx * ratio_capped_by_cross(r, c)
         })
         .collect()
 }
@@ -126,5 +152,24 @@ mod tests {
             assert!((0.0..=0.2).contains(&f));
         }
         assert!(near > 0 && far > 0, "{near} near, {far} far");
+        // A ratio cue far above the cross-view one is capped at 3 · 0.2 + 0.05 = 0.65 before the mean.
+        let loud = vec![1.0f32; view.len()];
+        let fused = fused_specular(view, &cross, &loud, 0.5);
+        assert!((fused[0] - 0.425).abs() < 1e-6, "{}", fused[0]);
+    }
+
+    #[test]
+    fn the_cap_keeps_the_ratio_cue_within_a_few_times_the_cross_view_one() {
+        for &c in &[0.0f32, 0.01, 0.1, 0.5] {
+            for &r in &[0.0f32, 0.03, 0.2, 1.0, 5.0] {
+                let capped = ratio_capped_by_cross(r, c);
+                assert!(capped <= r, "{capped} > {r}");
+                assert!(capped <= 3.0 * c + 0.05 + 1e-7, "{capped} at c {c}");
+                // Below the cap the ratio cue is untouched.
+                if r <= 3.0 * c + 0.05 {
+                    assert_eq!(capped, r);
+                }
+            }
+        }
     }
 }

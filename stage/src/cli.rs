@@ -262,7 +262,8 @@ pub struct RunArgs {
     pub specular_prior: f64,
     /// Robust variant: weight w of the single-image intensity-ratio cue (Shen 2013 under the multi-view
     /// light colour) in the output's specular, `g = (1 − w) g_cross-view + w g_ratio`. 0 keeps the
-    /// cross-view cue alone; the default 0.5 is their mean (the two err on different pixels).
+    /// cross-view cue alone. Before the mean the ratio cue is capped at 3 · g_cross-view + 0.05, so that
+    /// it refines how much a highlight holds without calling texture specular; with the cap 0.8 is best.
     #[arg(long, value_name = "W", default_value_t = hlr_solver::ratio_cue::DEFAULT_RATIO_WEIGHT)]
     pub ratio_weight: f64,
     /// Weight of the non-negativity term E_NN.
