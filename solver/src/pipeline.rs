@@ -23,7 +23,7 @@ use crate::adam::{minimise, project_chroma, AdamSettings, StageReport, StopRule}
 use crate::block_descent::{minimise_mirror, FastSettings};
 use crate::energy::{diffuse_radiance, EnergyTerms, Params, Problem, Weights};
 use crate::error::SolverError;
-use crate::image_slot::ViewSource;
+use crate::image_slot::{HeldImage, ViewSource};
 use crate::model::{
     mirror_intensity_for_view, render3_at, shading_from_basis, specular_scalar_from_mirror, widen,
     ReflectionModel,
@@ -932,19 +932,15 @@ fn separation_from_robust(
         .enumerate()
     {
         let t_view = std::time::Instant::now();
+        // Not read ahead as in the samplings: a second image beside the first view's outputs is the run's
+        // peak of memory at full resolution (3.94-3.99 GB against 3.74-3.77 GB at 12 × 6000×4000).
         let image = held_image(j, view_in)?;
         let read_s = t_view.elapsed().as_secs_f64();
         let (made, ratio_s) = {
             let (view, g) = (&view, &g[..]);
             let fused = (weight > 0.0)
-                .then(|| ratio_specular_from_image(view, image.view(), chroma))
-                .and_then(|r| match r {
-                    Ok(ratio) => Some(fused_specular(view, g, &ratio, weight)),
-                    Err(e) => {
-                        tracing::warn!(view = j, error = %e, "the intensity-ratio cue is skipped");
-                        None
-                    }
-                });
+                .then(|| fused_with_ratio_cue(j, view, image.view(), g, chroma, weight))
+                .flatten();
             let ratio_s = t_view.elapsed().as_secs_f64() - read_s;
             let made = view_output(
                 view,
@@ -985,6 +981,25 @@ fn separation_from_robust(
         views,
         stages,
     })
+}
+
+/// View `j`'s specular with the intensity-ratio cue fused in ([`crate::ratio_cue`]); `None`, with a warning,
+/// where the cue cannot be made (the output then keeps the cross-view `g`).
+fn fused_with_ratio_cue(
+    j: usize,
+    view: &ViewSamples,
+    image: ViewImage<'_>,
+    g: &[f32],
+    chroma: [f64; 3],
+    weight: f64,
+) -> Option<Vec<f32>> {
+    match ratio_specular_from_image(view, image, chroma) {
+        Ok(ratio) => Some(fused_specular(view, g, &ratio, weight)),
+        Err(e) => {
+            tracing::warn!(view = j, error = %e, "the intensity-ratio cue is skipped");
+            None
+        }
+    }
 }
 
 fn log_stage(report: &StageReport) {
@@ -1088,49 +1103,60 @@ fn problem_from_mesh(
     let mut sample_faces = keep_faces.then(|| Vec::with_capacity(input.views.len()));
     let (raster_vertices, raster_faces, levels) = coarse.unwrap_or((&vertices, faces, 0));
     let mut views = Vec::with_capacity(input.views.len());
+    // The next view's image, read (decoded on one thread) while this one is rasterized and sampled on the
+    // others: decoding is serial, and the sampling has serial parts, so each fills the other's idle core.
+    let mut next: Option<Result<HeldImage<'_>, SolverError>> = None;
     for (j, view) in input.views.iter().enumerate() {
         let pose = view.cam_from_world;
-        // The image is read (decoded on one thread, where it is not held yet) while the view is
-        // rasterized on the others.
-        let (raster, image) = rayon::join(
-            || {
-                raster_from_mesh(
-                    view.camera,
-                    &pose.rotation_matrix(),
-                    &pose.translation,
-                    raster_vertices,
-                    raster_faces,
-                    &settings.raster,
-                )
-                .map(|r| raster_of_subdivided(r, levels))
-                .map_err(|cause| SolverError::Raster {
-                    view: j,
-                    name: view.name.to_string(),
-                    cause,
-                })
-            },
-            || held_image(j, view),
-        );
-        let (raster, image) = (raster?, image?);
-        let (samples, tri) = view_samples_and_faces_from_raster(
-            &raster,
-            faces,
-            vertex_count,
-            image.view(),
-            view.saturated,
-            settings.saturation,
-            pose.inverse().translation,
-            keep_faces,
-        )
-        .map_err(|message| SolverError::View {
-            view: j,
-            name: view.name.to_string(),
-            message,
-        })?;
+        let prefetched = next.take();
+        let raster = || {
+            raster_from_mesh(
+                view.camera,
+                &pose.rotation_matrix(),
+                &pose.translation,
+                raster_vertices,
+                raster_faces,
+                &settings.raster,
+            )
+            .map(|r| raster_of_subdivided(r, levels))
+            .map_err(|cause| SolverError::Raster {
+                view: j,
+                name: view.name.to_string(),
+                cause,
+            })
+        };
+        let sampled = || {
+            // The first view's image is read while it is rasterized; the others' were read before.
+            let (raster, image) = match prefetched {
+                Some(image) => (raster(), image),
+                None => rayon::join(raster, || held_image(j, view)),
+            };
+            let (raster, image) = (raster?, image?);
+            let sampled = view_samples_and_faces_from_raster(
+                &raster,
+                faces,
+                vertex_count,
+                image.view(),
+                view.saturated,
+                settings.saturation,
+                pose.inverse().translation,
+                keep_faces,
+            )
+            .map_err(|message| SolverError::View {
+                view: j,
+                name: view.name.to_string(),
+                message,
+            })?;
+            drop(image);
+            Ok::<_, SolverError>(sampled)
+        };
+        let following = input.views.get(j + 1);
+        let (sampled, upcoming) = rayon::join(sampled, || following.map(|v| held_image(j + 1, v)));
+        next = upcoming;
+        let (samples, tri) = sampled?;
         if let (Some(all), Some(tri)) = (&mut sample_faces, tri) {
             all.push(tri);
         }
-        drop(image);
         if release {
             // The last sampling of the view: its samples hold the covered pixels' colours until the
             // outputs read the image again.
@@ -1294,10 +1320,7 @@ fn outputs(
 }
 
 /// View `j`'s image, held while its outputs are made (read again where its slot was released).
-fn held_image<'a>(
-    j: usize,
-    view: &ViewInput<'a>,
-) -> Result<crate::image_slot::HeldImage<'a>, SolverError> {
+fn held_image<'a>(j: usize, view: &ViewInput<'a>) -> Result<HeldImage<'a>, SolverError> {
     view.image.hold().map_err(|message| SolverError::View {
         view: j,
         name: view.name.to_string(),
@@ -1704,7 +1727,10 @@ mod tests {
         // better: tests/test_quality.py).
         assert!(cross < 0.75 * before, "{cross} vs input {before}");
         assert!(robust < 0.75 * before, "{robust} vs input {before}");
-        assert!(robust < 1.05 * cross, "{robust} vs cross-view cue alone {cross}");
+        assert!(
+            robust < 1.05 * cross,
+            "{robust} vs cross-view cue alone {cross}"
+        );
         assert!(robust < paper, "{robust} vs paper {paper}");
         assert!(angle < 2.0, "C off by {angle}°");
         assert_eq!(out.stages.len(), 2);

@@ -555,49 +555,75 @@ pub fn subsampled(view: &ViewSamples, vertex_count: usize, cell: u32) -> ViewSam
 // and an index into the table fits a u16.
 const _: () = assert!(3 * SAMPLE_CHUNK <= 1 << 16);
 
-/// One chunk's table (its distinct vertex ids, increasing) and each sample's corners as positions in it.
+/// One chunk's table (its distinct vertex ids, increasing) and each sample's corners as positions in it
+/// (the tests' entry; the sampling calls `table_into`).
 ///
 /// By a radix sort of the corners (the id above the corner's position, a byte of the id per pass, as many
 /// passes as the largest id has bytes), then one walk that numbers the distinct ids: a comparison sort and
 /// a binary search per corner cost five times as much, most of the sampling of a view.
+#[cfg(test)]
 fn table_and_corners(chunk: &[[u32; 3]]) -> (Vec<u32>, Vec<[u16; 3]>) {
-    let mut keys: Vec<u64> = chunk
-        .iter()
-        .flatten()
-        .enumerate()
-        .map(|(k, &v)| u64::from(v) << 16 | k as u64)
-        .collect();
+    let mut corners = vec![[0u16; 3]; chunk.len()];
+    let table = table_into(chunk, &mut corners, &mut RadixScratch::default());
+    (table, corners)
+}
+
+/// The two key buffers of `table_into`'s radix sort, kept by each worker from chunk to chunk. Fresh buffers
+/// per chunk, and corners written to a chunk's own array then copied, were a fifth of the page faults of a
+/// 12 × 6000×4000 run (BENCHMARKS.md).
+#[derive(Default)]
+struct RadixScratch {
+    keys: Vec<u64>,
+    spare: Vec<u64>,
+}
+
+/// The table of `table_and_corners`, with the corners written into `corners` (one per face of `chunk`: the
+/// chunk's slice of the view's corner array), so that they are written once, where they stay.
+fn table_into(
+    chunk: &[[u32; 3]],
+    corners: &mut [[u16; 3]],
+    scratch: &mut RadixScratch,
+) -> Vec<u32> {
+    let RadixScratch { keys, spare } = scratch;
+    keys.clear();
+    keys.extend(
+        chunk
+            .iter()
+            .flatten()
+            .enumerate()
+            .map(|(k, &v)| u64::from(v) << 16 | k as u64),
+    );
     let largest = chunk.iter().flatten().copied().max().unwrap_or(0);
-    let mut spare = vec![0u64; keys.len()];
+    spare.clear();
+    spare.resize(keys.len(), 0);
     let mut shift = 16;
     while shift < 16 + (32 - largest.leading_zeros()) {
         // One stable counting pass over the byte at `shift`.
         let digit = |key: u64| ((key >> shift) & 0xFF) as usize;
         let mut start = [0usize; 257];
-        for &key in &keys {
+        for &key in keys.iter() {
             start[digit(key) + 1] += 1;
         }
         for b in 0..256 {
             start[b + 1] += start[b];
         }
-        for &key in &keys {
+        for &key in keys.iter() {
             let d = digit(key);
             spare[start[d]] = key;
             start[d] += 1;
         }
-        std::mem::swap(&mut keys, &mut spare);
+        std::mem::swap(keys, spare);
         shift += 8;
     }
     let mut table: Vec<u32> = Vec::new();
-    let mut corners = vec![[0u16; 3]; chunk.len()];
-    for key in keys {
+    for &key in keys.iter() {
         let (v, k) = ((key >> 16) as u32, (key & 0xFFFF) as usize);
         if table.last() != Some(&v) {
             table.push(v);
         }
         corners[k / 3][k % 3] = (table.len() - 1) as u16;
     }
-    (table, corners)
+    table
 }
 
 /// Builds the chunk tables (in parallel, concatenated in chunk order) and the seen-bitset of a view's samples.
@@ -614,22 +640,24 @@ fn assemble(
     saturated: SaturatedSamples,
     vertex_count: usize,
 ) -> ViewSamples {
-    let tables: Vec<(Vec<u32>, Vec<[u16; 3]>)> = ids
+    let mut corner = vec![[0u16; 3]; ids.len()];
+    let tables: Vec<Vec<u32>> = ids
         .par_chunks(SAMPLE_CHUNK)
-        .map(table_and_corners)
+        .zip(corner.par_chunks_mut(SAMPLE_CHUNK))
+        .map_init(RadixScratch::default, |scratch, (chunk, corners)| {
+            table_into(chunk, corners, scratch)
+        })
         .collect();
-    let mut chunk_vertices = Vec::with_capacity(tables.iter().map(|t| t.0.len()).sum());
+    let mut chunk_vertices = Vec::with_capacity(tables.iter().map(Vec::len).sum());
     let mut chunk_start = Vec::with_capacity(tables.len() + 1);
-    let mut corner = Vec::with_capacity(pixel.len());
     chunk_start.push(0);
     let mut seen = vec![0u64; vertex_count.div_ceil(64)];
-    for (table, corners) in tables {
+    for table in tables {
         for &v in &table {
             seen[v as usize / 64] |= 1 << (v % 64);
         }
         chunk_vertices.extend_from_slice(&table);
         chunk_start.push(chunk_vertices.len());
-        corner.extend_from_slice(&corners);
     }
 
     ViewSamples {
