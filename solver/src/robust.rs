@@ -48,8 +48,9 @@ pub struct RobustSettings {
     /// before the threshold (0: none). Highlights are smooth lobes; sensor noise and the texture the mesh
     /// misregisters by a pixel or two are not, and would otherwise become specular.
     pub smoothing: f64,
-    /// Weight `w` of the intensity-ratio cue in the output's specular, `g = (1 − w) g_cross + w g_ratio`
-    /// ([`crate::ratio_cue`]; 0: the cross-view cue alone).
+    /// Weight `w` of the intensity-ratio cue in the output's specular, `g = (1 − w) g_cross + w g_ratio'`,
+    /// with `g_ratio'` the ratio cue capped at a few times `g_cross` ([`crate::ratio_cue`]; 0: the
+    /// cross-view cue alone).
     pub ratio_weight: f64,
 }
 
