@@ -131,6 +131,19 @@ def test_all_saturated(hlr, small_ws, tmp_path):
     refused(hlr, ws, tmp_path / "o", ("saturated",))
 
 
+def test_robust_rounds_sets_the_alternation(hlr, small_ws, tmp_path):
+    # The first pass takes N rounds and the warm second pass half as many, rounded up: 2 + 1.
+    out = tmp_path / "o"
+    run_hlr(hlr, "run", "--workspace", small_ws, "--out", out, "--robust-rounds", 2, "--quiet")
+    report = json.loads((out / "hlr/report.json").read_text())
+    assert report["settings"]["robust_rounds"] == 2
+    assert [s["iterations"] for s in report["stages"] if s["model"] == "dichromatic"] == [3]
+    zero = tmp_path / "zero"
+    p = run_hlr(hlr, "run", "--workspace", small_ws, "--out", zero, "--robust-rounds", 0, "--quiet", check=False)
+    assert p.returncode != 0 and "--robust-rounds" in p.stderr
+    assert not zero.exists()
+
+
 def test_existing_output_needs_overwrite(hlr, small_ws, tmp_path):
     out = tmp_path / "o"
     out.mkdir()

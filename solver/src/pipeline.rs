@@ -306,6 +306,9 @@ impl Settings {
                 r.ratio_weight
             ));
         }
+        if r.iterations == 0 {
+            return bad("the robust variant needs at least one round".to_string());
+        }
         if !(r.huber.is_finite() && r.huber > 0.0) {
             return bad(format!("the Huber threshold must be > 0, got {}", r.huber));
         }
@@ -2127,6 +2130,22 @@ mod tests {
             },
             Settings {
                 sphere_directions: 0,
+                ..quick()
+            },
+            Settings {
+                variant: Variant::Robust,
+                robust: RobustSettings {
+                    iterations: 0,
+                    ..RobustSettings::default()
+                },
+                ..quick()
+            },
+            Settings {
+                variant: Variant::Robust,
+                robust: RobustSettings {
+                    ratio_weight: 1.5,
+                    ..RobustSettings::default()
+                },
                 ..quick()
             },
         ] {

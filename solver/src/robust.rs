@@ -35,6 +35,10 @@ use crate::samples::{view_direction, weights_from_bary, SampleColours, ViewSampl
 /// chromaticity estimate (60° off the normal at most).
 const MIN_FACING: f64 = 0.5;
 
+/// The default of [`RobustSettings::iterations`]: the alternation's rounds of the first pass (the objective
+/// changes by less than 0.1% in the last of them on the synthetic faces).
+pub const DEFAULT_ROUNDS: u32 = 6;
+
 /// The settings of [`robust_separation`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobustSettings {
@@ -60,7 +64,7 @@ impl Default for RobustSettings {
             // About twice the sensor noise of a mid-tone pixel along C (≈ 0.006 linear for 8-bit sRGB
             // input): smaller lets noise become specular, larger leaves faint highlights in.
             prior: 0.01,
-            iterations: 6,
+            iterations: DEFAULT_ROUNDS as usize,
             huber: 0.03,
             smoothing: 1.5,
             ratio_weight: crate::ratio_cue::DEFAULT_RATIO_WEIGHT,

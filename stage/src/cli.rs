@@ -266,6 +266,13 @@ pub struct RunArgs {
     /// it refines how much a highlight holds without calling texture specular; with the cap 0.8 is best.
     #[arg(long, value_name = "W", default_value_t = hlr_solver::ratio_cue::DEFAULT_RATIO_WEIGHT)]
     pub ratio_weight: f64,
+    /// Robust variant: rounds of the alternation (each pixel's `g`, then each vertex's diffuse) before the
+    /// light's colour is estimated again from the residuals; the second pass, started from the first's
+    /// diffuse, takes half as many (rounded up). Each round is one pass over every sample of every view:
+    /// about 3 s at 12 × 24 Mpixel on 2 cores.
+    #[arg(long, value_name = "N", default_value_t = hlr_solver::robust::DEFAULT_ROUNDS,
+          value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub robust_rounds: u32,
     /// Weight of the non-negativity term E_NN.
     #[arg(long, default_value_t = 10.0)]
     pub lambda_nn: f64,

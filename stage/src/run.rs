@@ -484,6 +484,7 @@ fn settings_from_args(args: &RunArgs, encoding: Encoding, views: &[LoadedView]) 
         robust: hlr_solver::robust::RobustSettings {
             prior: args.specular_prior,
             ratio_weight: args.ratio_weight,
+            iterations: args.robust_rounds as usize,
             ..Default::default()
         },
         stage1_grid: args.stage1_grid,
@@ -710,6 +711,7 @@ fn report_json(
             .to_lowercase(),
             "specular_prior": settings.robust.prior,
             "ratio_weight": settings.robust.ratio_weight,
+            "robust_rounds": settings.robust.iterations,
             "lambda_nn": settings.lambda_nn,
             "lambda_osp": settings.lambda_osp,
             "no_nn": settings.no_nn,
