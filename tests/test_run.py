@@ -144,6 +144,24 @@ def test_robust_rounds_sets_the_alternation(hlr, small_ws, tmp_path):
     assert not zero.exists()
 
 
+def test_robust_relaxation_is_recorded_and_bounded(hlr, small_ws, tmp_path):
+    # 1 is the plain alternation: with 7 rounds it lands near the default's 4 relaxed ones, not on them.
+    plain, relaxed = tmp_path / "plain", tmp_path / "relaxed"
+    run_hlr(hlr, "run", "--workspace", small_ws, "--out", plain, "--robust-relaxation", 1, "--quiet")
+    run_hlr(hlr, "run", "--workspace", small_ws, "--out", relaxed, "--quiet")
+    rp = json.loads((plain / "hlr/report.json").read_text())
+    rr = json.loads((relaxed / "hlr/report.json").read_text())
+    assert rp["settings"]["robust_relaxation"] == 1.0
+    assert rr["settings"]["robust_relaxation"] == pytest.approx(1.8)
+    assert (plain / "hlr/albedo.ply").read_bytes() != (relaxed / "hlr/albedo.ply").read_bytes()
+    for bad in ("2", "0.5", "nan"):
+        out = tmp_path / f"bad-{bad}"
+        p = run_hlr(hlr, "run", "--workspace", small_ws, "--out", out, "--robust-relaxation", bad, "--quiet",
+                    check=False)
+        assert p.returncode != 0 and "relaxation" in p.stderr, p.stderr
+        assert not out.exists()
+
+
 def test_existing_output_needs_overwrite(hlr, small_ws, tmp_path):
     out = tmp_path / "o"
     out.mkdir()

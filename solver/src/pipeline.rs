@@ -309,6 +309,12 @@ impl Settings {
         if r.iterations == 0 {
             return bad("the robust variant needs at least one round".to_string());
         }
+        if !(r.relaxation.is_finite() && (1.0..2.0).contains(&r.relaxation)) {
+            return bad(format!(
+                "the robust rounds' relaxation must lie in [1, 2), got {}",
+                r.relaxation
+            ));
+        }
         if !(r.huber.is_finite() && r.huber > 0.0) {
             return bad(format!("the Huber threshold must be > 0, got {}", r.huber));
         }
@@ -2144,6 +2150,14 @@ mod tests {
                 variant: Variant::Robust,
                 robust: RobustSettings {
                     ratio_weight: 1.5,
+                    ..RobustSettings::default()
+                },
+                ..quick()
+            },
+            Settings {
+                variant: Variant::Robust,
+                robust: RobustSettings {
+                    relaxation: 2.0,
                     ..RobustSettings::default()
                 },
                 ..quick()

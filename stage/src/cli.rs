@@ -273,6 +273,11 @@ pub struct RunArgs {
     #[arg(long, value_name = "N", default_value_t = hlr_solver::robust::DEFAULT_ROUNDS,
           value_parser = clap::value_parser!(u32).range(1..=100))]
     pub robust_rounds: u32,
+    /// Robust variant: over-relaxation of the rounds after each pass's first: the diffuse moves B times the
+    /// plain alternation's step, so that 4 rounds go where 7 plain ones did. 1 is the plain alternation;
+    /// it must lie in [1, 2) (at 2 and above, the vertices one plain round settles would swing for ever).
+    #[arg(long, value_name = "B", default_value_t = hlr_solver::robust::DEFAULT_RELAXATION)]
+    pub robust_relaxation: f64,
     /// Weight of the non-negativity term E_NN.
     #[arg(long, default_value_t = 10.0)]
     pub lambda_nn: f64,

@@ -485,6 +485,7 @@ fn settings_from_args(args: &RunArgs, encoding: Encoding, views: &[LoadedView]) 
             prior: args.specular_prior,
             ratio_weight: args.ratio_weight,
             iterations: args.robust_rounds as usize,
+            relaxation: args.robust_relaxation,
             ..Default::default()
         },
         stage1_grid: args.stage1_grid,
@@ -712,6 +713,7 @@ fn report_json(
             "specular_prior": settings.robust.prior,
             "ratio_weight": settings.robust.ratio_weight,
             "robust_rounds": settings.robust.iterations,
+            "robust_relaxation": settings.robust.relaxation,
             "lambda_nn": settings.lambda_nn,
             "lambda_osp": settings.lambda_osp,
             "no_nn": settings.no_nn,
