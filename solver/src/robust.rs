@@ -356,6 +356,16 @@ fn blur_row(src: &[f32], out: &mut [f32], taps: &[f32], radius: usize) {
     if i1 > i0 {
         for (b, block) in out[i0..i1].chunks_mut(BLUR_BLOCK).enumerate() {
             let x = i0 + b * BLUR_BLOCK;
+            // Every tap on a zero (or −0) gives +0 and so does their sum, from +0: the same bits as
+            // summing them. Sparse images (the support of a highlight mask) are mostly such blocks; a
+            // dense one leaves at its first value.
+            if src[x - radius..x + block.len() + radius]
+                .iter()
+                .all(|&v| v == 0.0)
+            {
+                block.fill(0.0);
+                continue;
+            }
             let rows = taps
                 .iter()
                 .enumerate()
@@ -409,11 +419,32 @@ fn blur_row_per_pixel(src: &[f32], out: &mut [f32], taps: &[f32], radius: usize)
 /// The vertical pass: each output row is the taps' weighted sum of the source rows around it, row by row
 /// (contiguous, so it vectorises; same tap order as [`blur_row`]).
 fn blur_columns(src: &[f32], dst: &mut [f32], width: usize, taps: &[f32], radius: usize) {
+    blur_columns_skipping(src, dst, width, taps, radius, None)
+}
+
+/// [`blur_columns`], given optionally which [`BLUR_BLOCK`]-wide blocks of each source row hold a value other
+/// than zero (`nonzero[y · blocks + b]`, [`nonzero_blocks`]): an output block whose source rows are all zero
+/// there is +0, as the sum gives it, without the sum.
+fn blur_columns_skipping(
+    src: &[f32],
+    dst: &mut [f32],
+    width: usize,
+    taps: &[f32],
+    radius: usize,
+    nonzero: Option<&[bool]>,
+) {
     let height = src.len() / width;
+    let blocks = width.div_ceil(BLUR_BLOCK);
     dst.par_chunks_mut(width).enumerate().for_each(|(y, out)| {
         let near = y.saturating_sub(radius)..=(y + radius).min(height - 1);
         for (b, block) in out.chunks_mut(BLUR_BLOCK).enumerate() {
             let x = b * BLUR_BLOCK;
+            if let Some(nz) = nonzero {
+                if !near.clone().any(|yy| nz[yy * blocks + b]) {
+                    block.fill(0.0);
+                    continue;
+                }
+            }
             let rows = near.clone().map(|yy| {
                 (
                     taps[yy + radius - y],
@@ -451,7 +482,24 @@ fn blur_in_place(width: usize, buf: &mut [f32], taps: &[f32], radius: usize, tmp
     tmp.par_chunks_mut(width)
         .zip(buf.par_chunks(width))
         .for_each(|(out, row)| blur_row(row, out, taps, radius));
-    blur_columns(tmp, buf, width, taps, radius);
+    let nonzero = nonzero_blocks(tmp, width);
+    blur_columns_skipping(tmp, buf, width, taps, radius, Some(&nonzero));
+}
+
+/// Per row of `image` (`width` wide), per [`BLUR_BLOCK`] of its columns: whether the block holds a value
+/// other than ±0 (the rows' blocks in order).
+fn nonzero_blocks(image: &[f32], width: usize) -> Vec<bool> {
+    let blocks = width.div_ceil(BLUR_BLOCK);
+    let mut flags = vec![false; image.len() / width * blocks];
+    flags
+        .par_chunks_mut(blocks)
+        .zip(image.par_chunks(width))
+        .for_each(|(f, row)| {
+            for (flag, block) in f.iter_mut().zip(row.chunks(BLUR_BLOCK)) {
+                *flag = block.iter().any(|&v| v != 0.0);
+            }
+        });
+    flags
 }
 
 /// A normalised Gaussian blur's two halves: `value` and `weight` each blurred by [`blur_in_place`] (the
@@ -1199,17 +1247,30 @@ mod tests {
                 2 * radius + BLUR_BLOCK + 1,
                 300,
             ] {
-                let src: Vec<f32> = (0..n)
+                let dense: Vec<f32> = (0..n)
                     .map(|i| {
                         ((i * 7919 % 263) as f32 / 97.0 - 1.2)
                             * if i % 5 == 0 { -1e-3 } else { 1.0 }
                     })
                     .collect();
-                let (mut fast, mut slow) = (vec![f32::NAN; n], vec![f32::NAN; n]);
-                blur_row(&src, &mut fast, &taps, radius);
-                blur_row_per_pixel(&src, &mut slow, &taps, radius);
-                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                assert_eq!(bits(&fast), bits(&slow), "sigma {sigma}, {n} pixels");
+                // And sparse: runs of +0 and −0 between short runs of values, so that whole blocks are
+                // skipped beside blocks that are summed.
+                let sparse: Vec<f32> = dense
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &v)| match i % 97 {
+                        0..=3 => v,
+                        4..=40 => -0.0,
+                        _ => 0.0,
+                    })
+                    .collect();
+                for src in [dense, sparse] {
+                    let (mut fast, mut slow) = (vec![f32::NAN; n], vec![f32::NAN; n]);
+                    blur_row(&src, &mut fast, &taps, radius);
+                    blur_row_per_pixel(&src, &mut slow, &taps, radius);
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&fast), bits(&slow), "sigma {sigma}, {n} pixels");
+                }
             }
         }
     }
@@ -1226,14 +1287,40 @@ mod tests {
                 (33, 29),
                 (100, 2 * radius + 3),
             ] {
-                let src: Vec<f32> = (0..width * height)
+                let dense: Vec<f32> = (0..width * height)
                     .map(|i| (i * 7919 % 263) as f32 / 97.0 - 1.2)
                     .collect();
-                let (mut fast, mut slow) = (vec![f32::NAN; src.len()], vec![f32::NAN; src.len()]);
-                blur_columns(&src, &mut fast, width, &taps, radius);
-                blur_columns_by_rows(&src, &mut slow, width, &taps, radius);
-                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                assert_eq!(bits(&fast), bits(&slow), "sigma {sigma}, {width}×{height}");
+                // Sparse: a few rows hold values in their first columns, the rest are ±0.
+                let sparse: Vec<f32> = dense
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &v)| {
+                        let (x, y) = (i % width, i / width);
+                        if y % 23 == 5 && x < 40 {
+                            v
+                        } else if (x + y) % 3 == 0 {
+                            -0.0
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
+                for src in [dense, sparse] {
+                    let (mut fast, mut slow) =
+                        (vec![f32::NAN; src.len()], vec![f32::NAN; src.len()]);
+                    let mut skipped = vec![f32::NAN; src.len()];
+                    blur_columns(&src, &mut fast, width, &taps, radius);
+                    let nonzero = nonzero_blocks(&src, width);
+                    blur_columns_skipping(&src, &mut skipped, width, &taps, radius, Some(&nonzero));
+                    blur_columns_by_rows(&src, &mut slow, width, &taps, radius);
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&fast), bits(&slow), "sigma {sigma}, {width}×{height}");
+                    assert_eq!(
+                        bits(&skipped),
+                        bits(&slow),
+                        "sigma {sigma}, {width}×{height}"
+                    );
+                }
             }
         }
     }
