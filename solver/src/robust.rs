@@ -55,8 +55,8 @@ pub const DEFAULT_ROUNDS: u32 = 4;
 /// clears the prior, the garrote's debiasing leaves `g` nearly the whole residual and the diffuse keeps
 /// sinking a little each round, so the synthetic faces' RMSE is best after about 8-12 plain rounds and worse
 /// after 24 (EVALUATION.md). A longer step reaches the same place in fewer passes over the samples: 4
-/// rounds at 1.8 land within an eighth of plain 4 rounds' distance of plain 7 rounds' diffuse (a unit
-/// test), for 5 passes instead of 8. Below 2 the step still shrinks the modes that one plain round settles
+/// rounds at 1.8 land about an eighth as far from plain 7 rounds' diffuse as plain 4 rounds do (a unit
+/// test holds it to a quarter), for 5 passes instead of 8. Below 2 the step still shrinks the modes that one plain round settles
 /// (for them the factor is `1 − β`, here −0.8). The first round of a pass takes the plain step: from the
 /// mean of all observations it is the large fall of the highlights' vertices, which lengthened would
 /// undershoot far.
