@@ -21,9 +21,10 @@
 //! debiased by the garrote (see `view_round`), so they do not settle at its minimum, and the objective they
 //! report rises a little from round to round. Started from the mean of all observations, above the answer,
 //! they bring the diffuse down to it in a few rounds, then keep lowering the vertices that every view sees
-//! specular; their count, not a tolerance, ends them ([`DEFAULT_ROUNDS`]). Every round after a pass's first
-//! is over-relaxed ([`DEFAULT_RELAXATION`]): the diffuse moves 1.8 times the plain step, which reaches in 4
-//! rounds what plain rounds reach in 7.
+//! specular; their count, not a tolerance, ends them
+//! ([`DEFAULT_ROUNDS`](crate::robust::DEFAULT_ROUNDS)). Every round after a pass's first is over-relaxed
+//! ([`DEFAULT_RELAXATION`](crate::robust::DEFAULT_RELAXATION)): the diffuse moves 1.8 times the plain step,
+//! which reaches in 4 rounds what plain rounds reach in 7.
 //!
 //! The light's chromaticity `C` is estimated before, from the cross-view differences of every fine vertex
 //! ([`chroma_from_cross_view`](crate::robust::chroma_from_cross_view)): a surface point seen with and without its highlight differs by `g C` alone,
