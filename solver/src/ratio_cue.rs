@@ -58,12 +58,10 @@ pub fn ratio_specular_from_image(
     image: ViewImage<'_>,
     chroma: [f64; 3],
 ) -> Result<Vec<f32>, BaselineError> {
-    let (grey, scale) = shen2013_grey_specular_under(image, chroma)?;
-    Ok(view
-        .pixel
+    let (grey, scale) = shen2013_grey_specular_under(image, chroma, &view.pixel)?;
+    Ok(grey
         .par_iter()
-        .map(|&p| {
-            let v = grey[p as usize];
+        .map(|&v| {
             let along: f64 = (0..3).map(|k| f64::from(v * scale[k]) * chroma[k]).sum();
             along.max(0.0) as f32
         })

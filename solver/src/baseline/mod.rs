@@ -224,15 +224,17 @@ pub(crate) fn grey_clamped(p: [f32; 3], v: f32) -> f32 {
     }
 }
 
-/// Shen 2013's specular of `image` under the light `illuminant`, as one grey value per pixel and the balance
-/// scale `3·Γ` it divided by: the specular part [`Baseline::separate_owned`] returns for Shen 2013 is
-/// `v · scale[c]` in channel `c`, bit for bit. The multi-view ratio cue needs only that, and this way a
-/// 24 Mpixel view costs one buffer of pixels instead of the decoded image, its cleaned copy and two parts.
+/// Shen 2013's specular of `image` under the light `illuminant` at the pixels `at`, as one grey value per
+/// pixel and the balance scale `3·Γ` it divided by: the specular part [`Baseline::separate_owned`] returns
+/// for Shen 2013 is `v · scale[c]` in channel `c`, bit for bit. The multi-view ratio cue needs only that at
+/// the samples, and this way a 24 Mpixel view costs the result alone: the balanced pixels are read from
+/// the image each time (for a stored image through a table per channel, the same division of every code
+/// value done once), and the method's statistics are gathered without holding per-pixel buffers.
 pub(crate) fn shen2013_grey_specular_under(
     image: crate::samples::ViewImage<'_>,
     illuminant: [f64; 3],
+    at: &[u32],
 ) -> Result<(Vec<f32>, [f32; 3]), BaselineError> {
-    use rayon::prelude::*;
     let (width, height) = (image.width(), image.height());
     match image {
         crate::samples::ViewImage::Linear(i) => check_image(i)?,
@@ -245,15 +247,56 @@ pub(crate) fn shen2013_grey_specular_under(
     let pixels = width as usize * height as usize;
     let gamma = chroma::chromaticity_of_illuminant(illuminant)?;
     let scale = gamma.map(|g| (3.0 * g) as f32);
-    let balanced: Vec<[f32; 3]> = (0..pixels)
-        .into_par_iter()
-        .with_min_len(PIXEL_CHUNK)
-        .map(|p| {
-            let v = image.rgb(p);
-            [0, 1, 2].map(|c| clean(v[c] / scale[c]))
-        })
-        .collect();
-    Ok((shen2013::shen2013_grey_specular(balanced), scale))
+    let balance = |v: [f32; 3]| [0, 1, 2].map(|c| clean(v[c] / scale[c]));
+    let grey = match image {
+        crate::samples::ViewImage::Stored(stored) => {
+            if let Some((codes, table)) = stored.codes8() {
+                grey_from_codes::<u8, 256>(codes, table, scale, at)
+            } else if let Some((codes, table)) = stored.codes16() {
+                grey_from_codes::<u16, 65536>(codes, table, scale, at)
+            } else {
+                shen2013::shen2013_grey_specular_at(pixels, |p| balance(stored.rgb(p)), at)
+            }
+        }
+        crate::samples::ViewImage::Linear(i) => shen2013::shen2013_grey_specular_at(
+            pixels,
+            |p| balance([i.data[3 * p], i.data[3 * p + 1], i.data[3 * p + 2]]),
+            at,
+        ),
+    };
+    Ok((grey, scale))
+}
+
+/// [`shen2013::shen2013_grey_specular_at`] on an image of interleaved RGB `codes` whose linear light is
+/// `table[code]`, balanced by `scale`: per channel a table of `clean(table[code] / scale[c])`, the same
+/// values as balancing each decoded pixel. `N` is the number of codes (256 or 65536): a table of that
+/// size indexed by a code needs no bounds check.
+fn grey_from_codes<T: Copy + Into<usize> + Sync, const N: usize>(
+    codes: &[T],
+    table: &[f32],
+    scale: [f32; 3],
+    at: &[u32],
+) -> Vec<f32> {
+    let balanced: [Box<[f32; N]>; 3] = [0, 1, 2].map(|c| {
+        let mut t = Box::new([0.0f32; N]);
+        for (b, &v) in t.iter_mut().zip(table) {
+            *b = clean(v / scale[c]);
+        }
+        t
+    });
+    shen2013::shen2013_grey_specular_at(
+        codes.len() / 3,
+        #[inline(always)]
+        |p| {
+            let px = &codes[3 * p..3 * p + 3];
+            [
+                balanced[0][px[0].into() % N],
+                balanced[1][px[1].into() % N],
+                balanced[2][px[2].into() % N],
+            ]
+        },
+        at,
+    )
 }
 
 /// Builds the two parts from the image and a grey specular value per pixel (`specular_of(index, cleaned
@@ -341,7 +384,7 @@ pub(crate) mod tests {
     #[test]
     fn the_grey_specular_is_shen2013s_specular_part_bit_for_bit() {
         // Two patches (two clusters) with coloured blobs under a warm light, one pixel negative and one
-        // not finite (cleaned to 0), as linear floats and as 8-bit codes.
+        // not finite (cleaned to 0), as linear floats and as 8- and 16-bit codes.
         let (w, h) = (48usize, 20usize);
         let light = [1.2f32, 1.0, 0.7];
         let (mut image, _) = patch_with_blob(w, h, [0.6, 0.35, 0.25], (12.0, 9.0, 6.0, 0.5), light);
@@ -368,16 +411,30 @@ pub(crate) mod tests {
         )
         .unwrap();
         let decoded = stored.linear().data;
+        let codes16: Vec<u16> = image
+            .iter()
+            .map(|&v| colmap_io::srgb::srgb16_from_linear(if v.is_finite() { v } else { 0.0 }))
+            .collect();
+        let stored16 = colmap_io::StoredImage::from_codes16(
+            w as u32,
+            h as u32,
+            codes16,
+            colmap_io::Encoding::Srgb,
+        )
+        .unwrap();
+        let decoded16 = stored16.linear().data;
         let lent = ImageRef {
             width: w as u32,
             height: h as u32,
             data: &image,
         };
+        let every: Vec<u32> = (0..(w * h) as u32).collect();
         for (view, floats) in [
             (crate::samples::ViewImage::Linear(lent), &image),
             (crate::samples::ViewImage::Stored(&stored), &decoded),
+            (crate::samples::ViewImage::Stored(&stored16), &decoded16),
         ] {
-            let (grey, scale) = shen2013_grey_specular_under(view, illuminant).unwrap();
+            let (grey, scale) = shen2013_grey_specular_under(view, illuminant, &every).unwrap();
             let (_, specular, _) = Baseline::Shen2013
                 .separate(floats, w as u32, h as u32, Some(illuminant))
                 .unwrap();
@@ -396,13 +453,21 @@ pub(crate) mod tests {
                 }
             }
         }
+        // At a subset of the pixels, the same values as at every pixel.
+        let some: Vec<u32> = every.iter().copied().filter(|p| p % 7 == 3).collect();
+        let (all, _) = shen2013_grey_specular_under(lent.into(), illuminant, &every).unwrap();
+        let (part, _) = shen2013_grey_specular_under(lent.into(), illuminant, &some).unwrap();
+        assert_eq!(part.len(), some.len());
+        for (&p, v) in some.iter().zip(&part) {
+            assert_eq!(v.to_bits(), all[p as usize].to_bits(), "pixel {p}");
+        }
         let short = ImageRef {
             width: 4,
             height: 4,
             data: &image[..30],
         };
         assert!(matches!(
-            shen2013_grey_specular_under(short.into(), illuminant),
+            shen2013_grey_specular_under(short.into(), illuminant, &[0]),
             Err(BaselineError::SizeMismatch {
                 expected: 48,
                 got: 30,

@@ -61,23 +61,10 @@ impl RatioInputs {
 
     /// Steps 1-3 on pixels already through [`super::clean`] (taken over: no copy).
     pub fn from_clean_pixels(pixels: Vec<[f32; 3]>) -> RatioInputs {
-        let mean_min = (pixels
-            .par_iter()
-            .map(|p| f64::from(p[0].min(p[1]).min(p[2])))
-            .sum::<f64>()
-            / pixels.len() as f64) as f32;
+        let mean_min = mean_minimum(pixels.len(), |i| pixels[i]);
         let pseudo = pixels
             .par_iter()
-            .map(|p| {
-                let min = p[0].min(p[1]).min(p[2]);
-                if min <= mean_min {
-                    return None;
-                }
-                let f = p.map(|v| v - min + mean_min);
-                let sum = f[0] + f[1] + f[2];
-                let c = f.map(|v| v / sum);
-                Some([c[0].min(c[1]).min(c[2]), c[0].max(c[1]).max(c[2])])
-            })
+            .map(|&p| pseudo_chromaticity(p, mean_min))
             .collect();
         RatioInputs {
             pixels,
@@ -95,65 +82,66 @@ impl RatioInputs {
         })
     }
 
-    /// Steps 5-6 without the two parts: each pixel's grey specular (clamped as
-    /// [`separated_from_grey_specular`] clamps it), one value a pixel instead of two RGB images.
-    pub fn grey_specular(&self, labels: &[Option<u32>], clusters: usize) -> Vec<f32> {
-        let ratio = self.cluster_ratios(labels, clusters);
-        self.pixels
-            .par_iter()
-            .zip(labels)
-            .with_min_len(super::PIXEL_CHUNK)
-            .map(|(&p, l)| grey_clamped(p, grey_of_ratio(p, l.and_then(|k| ratio[k as usize]))))
-            .collect()
-    }
-
     /// Step 5: the median intensity ratio of each cluster's pixels with `I_range > ū` (`None`: no sample).
     fn cluster_ratios(&self, labels: &[Option<u32>], clusters: usize) -> Vec<Option<f32>> {
-        // Gathered in parallel, chunk by chunk: the order of a cluster's samples changes, not the value at
-        // a rank of their sorted order (`total_cmp` is a total order), so the ratios are those of a scan.
-        let gathered = self
-            .pixels
-            .par_chunks(super::PIXEL_CHUNK)
-            .zip(labels.par_chunks(super::PIXEL_CHUNK))
-            .fold(
-                || vec![Vec::new(); clusters],
-                |mut samples: Vec<Vec<f32>>, (pixels, labels)| {
-                    for (p, l) in pixels.iter().zip(labels) {
-                        if let Some(k) = l.map(|k| k as usize) {
-                            let (min, max) = (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]));
-                            let range = max - min;
-                            if range > self.mean_min {
-                                samples[k].push(max / (range + 1e-10));
-                            }
-                        }
-                    }
-                    samples
-                },
-            )
-            .reduce(
-                || vec![Vec::new(); clusters],
-                |mut a, b| {
-                    for (x, mut y) in a.iter_mut().zip(b) {
-                        if x.len() < y.len() {
-                            std::mem::swap(x, &mut y);
-                        }
-                        x.append(&mut y);
-                    }
-                    a
-                },
-            );
-        gathered
-            .into_iter()
-            .map(|mut r| {
-                if r.is_empty() {
-                    return None;
-                }
-                let at = ((r.len() as f64 * SHEN_PERCENTILE).round() as usize).min(r.len() - 1);
-                let (_, v, _) = r.select_nth_unstable_by(at, f32::total_cmp);
-                Some(*v)
-            })
-            .collect()
+        median_ratios(self.pixels.len(), clusters, self.mean_min, |i| {
+            labels[i].map(|k| (k, self.pixels[i]))
+        })
     }
+}
+
+/// Step 5 over `n` pixels: `labelled(i)` is pixel `i`'s cluster (in `0..clusters`) and cleaned value, `None`
+/// outside the mask; the median ratio `I_max / (I_range + ε)` of each cluster's pixels with `I_range > ū`
+/// (`None`: no sample).
+fn median_ratios(
+    n: usize,
+    clusters: usize,
+    mean_min: f32,
+    labelled: impl Fn(usize) -> Option<(u32, [f32; 3])> + Sync,
+) -> Vec<Option<f32>> {
+    // Gathered in parallel, chunk by chunk: the order of a cluster's samples changes, not the value at a
+    // rank of their sorted order (`total_cmp` is a total order), so the ratios are those of a scan.
+    let gathered = (0..n.div_ceil(super::PIXEL_CHUNK))
+        .into_par_iter()
+        .fold(
+            || vec![Vec::new(); clusters],
+            |mut samples: Vec<Vec<f32>>, chunk| {
+                let start = chunk * super::PIXEL_CHUNK;
+                for i in start..(start + super::PIXEL_CHUNK).min(n) {
+                    if let Some((k, p)) = labelled(i) {
+                        let (min, max) = (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]));
+                        let range = max - min;
+                        if range > mean_min {
+                            samples[k as usize].push(max / (range + 1e-10));
+                        }
+                    }
+                }
+                samples
+            },
+        )
+        .reduce(
+            || vec![Vec::new(); clusters],
+            |mut a, b| {
+                for (x, mut y) in a.iter_mut().zip(b) {
+                    if x.len() < y.len() {
+                        std::mem::swap(x, &mut y);
+                    }
+                    x.append(&mut y);
+                }
+                a
+            },
+        );
+    gathered
+        .into_iter()
+        .map(|mut r| {
+            if r.is_empty() {
+                return None;
+            }
+            let at = ((r.len() as f64 * SHEN_PERCENTILE).round() as usize).min(r.len() - 1);
+            let (_, v, _) = r.select_nth_unstable_by(at, f32::total_cmp);
+            Some(*v)
+        })
+        .collect()
 }
 
 /// Step 6 for one pixel: `s = max(I_max − Q·I_range, 0)` under its cluster's ratio `Q` (0 without one).
@@ -168,89 +156,225 @@ fn grey_of_ratio(p: [f32; 3], ratio: Option<f32>) -> f32 {
 }
 
 /// L1 distance in the pseudo-chromaticity plane.
+#[inline]
 fn l1(a: [f32; 2], b: [f32; 2]) -> f32 {
     (a[0] - b[0]).abs() + (a[1] - b[1]).abs()
 }
 
-/// Step 4: the greedy clustering and the reassignment to the nearest mean. Returns labels and count.
-fn clusters_by_greedy_scan(pseudo: &[Option<[f32; 2]>]) -> (Vec<Option<u32>>, usize) {
-    // Labels as u32 (8 bytes a pixel with the option, not 16): a 24 Mpx view's are 0.2 GB less.
-    let mut labels: Vec<Option<u32>> = vec![None; pseudo.len()];
-    let mut seeds: Vec<[f32; 2]> = Vec::new();
-    for i in 0..pseudo.len() {
-        let Some(seed) = pseudo[i] else { continue };
-        if labels[i].is_some() {
-            continue;
+/// Step 1's `ū`: the mean over the `n` pixels `pixel(i)` of their minimum channel, summed in fixed chunks
+/// whose sums add in order (the same value whatever the thread count).
+fn mean_minimum(n: usize, pixel: impl Fn(usize) -> [f32; 3] + Sync) -> f32 {
+    let sums: Vec<f64> = (0..n.div_ceil(super::PIXEL_CHUNK))
+        .into_par_iter()
+        .map(|chunk| {
+            let start = chunk * super::PIXEL_CHUNK;
+            (start..(start + super::PIXEL_CHUNK).min(n))
+                .map(|i| {
+                    let p = pixel(i);
+                    f64::from(p[0].min(p[1]).min(p[2]))
+                })
+                .sum::<f64>()
+        })
+        .collect();
+    (sums.iter().sum::<f64>() / n.max(1) as f64) as f32
+}
+
+/// Steps 2-3 for one cleaned pixel: `None` unless `I_min > ū`, else the minimum and maximum of the
+/// chromaticity of `I − I_min + ū`.
+#[inline]
+fn pseudo_chromaticity(p: [f32; 3], mean_min: f32) -> Option<[f32; 2]> {
+    let min = p[0].min(p[1]).min(p[2]);
+    if min <= mean_min {
+        return None;
+    }
+    let max = p[0].max(p[1]).max(p[2]);
+    let f = p.map(|v| v - min + mean_min);
+    let sum = f[0] + f[1] + f[2];
+    // Division by `sum > 0` keeps the order of the components, so the chromaticity's extremes are the
+    // extremes of `f` divided, `(I_min − I_min) + ū = ū` and `(I_max − I_min) + ū`: the same values as
+    // dividing all three, with two divisions instead of three.
+    Some([mean_min / sum, (max - min + mean_min) / sum])
+}
+
+/// Shen 2013's clusters and ratios of an image, found in passes over its pixels without holding their
+/// pseudo-chromaticities or labels: each pixel's label follows from its own value and the seeds (or the
+/// cluster means), so only the pixels whose specular is asked for need one. At 24 Mpixel that is about
+/// 0.6 GB less than pixels, pseudo-chromaticities and labels held side by side.
+///
+/// The labels are those of step 4's greedy scan exactly: a pixel is labelled by the first seed, in the
+/// scan's order, within the threshold among those at or before it, and the next seed is the first pixel
+/// of the mask that no earlier seed is within the threshold of. The means add each cluster's pixels in
+/// fixed chunks whose sums add in order.
+pub(crate) struct RatioClusters {
+    mean_min: f32,
+    /// Seed values and pixel indices, in the scan's order.
+    seeds: Vec<([f32; 2], usize)>,
+    /// The cluster means of the reassignment (`None` with no cluster or more than [`SHEN_MAX_CLUSTERS`]).
+    means: Option<Vec<[f32; 2]>>,
+    ratio: Vec<Option<f32>>,
+}
+
+impl RatioClusters {
+    /// Steps 1-5 on the `n` cleaned pixels `pixel(i)`.
+    pub fn from_pixels(n: usize, pixel: impl Fn(usize) -> [f32; 3] + Sync) -> RatioClusters {
+        let t = std::time::Instant::now();
+        let mean_min = mean_minimum(n, &pixel);
+        let mean_s = t.elapsed().as_secs_f64();
+        let pseudo = |i: usize| pseudo_chromaticity(pixel(i), mean_min);
+        let mut seeds: Vec<([f32; 2], usize)> = Vec::new();
+        let mut from = 0;
+        while from < n {
+            // The first pixel from `from` that no seed is near: chunks of pixels in parallel, each scanned
+            // in order (a per-pixel parallel search costs more in its bookkeeping than in the test).
+            let far = |i: usize| {
+                pseudo(i).filter(|&c| {
+                    seeds
+                        .iter()
+                        .all(|(s, _)| l1(*s, c) >= SHEN_CHROMA_THRESHOLD)
+                })
+            };
+            let next = (from / super::PIXEL_CHUNK..n.div_ceil(super::PIXEL_CHUNK))
+                .into_par_iter()
+                .find_map_first(|chunk| {
+                    let start = (chunk * super::PIXEL_CHUNK).max(from);
+                    (start..((chunk + 1) * super::PIXEL_CHUNK).min(n))
+                        .find_map(|i| far(i).map(|c| (c, i)))
+                });
+            let Some((c, i)) = next else { break };
+            seeds.push((c, i));
+            from = i + 1;
         }
-        let k = seeds.len() as u32;
-        seeds.push(seed);
-        // Every later unlabelled pixel near the seed joins (the remaining part of the scan, in parallel).
-        labels[i..]
-            .par_iter_mut()
-            .zip(&pseudo[i..])
-            .for_each(|(l, c)| {
-                if let (None, Some(c)) = (*l, c) {
-                    if l1(seed, *c) < SHEN_CHROMA_THRESHOLD {
-                        *l = Some(k);
+        let seeds_s = t.elapsed().as_secs_f64() - mean_s;
+        let mut clusters = RatioClusters {
+            mean_min,
+            seeds,
+            means: None,
+            ratio: Vec::new(),
+        };
+        let count = clusters.seeds.len();
+        if count > 0 && count <= SHEN_MAX_CLUSTERS {
+            let chunk_sums: Vec<Vec<[f64; 3]>> = (0..n.div_ceil(super::PIXEL_CHUNK))
+                .into_par_iter()
+                .map(|chunk| {
+                    let mut sums = vec![[0.0f64; 3]; count];
+                    let start = chunk * super::PIXEL_CHUNK;
+                    for i in start..(start + super::PIXEL_CHUNK).min(n) {
+                        if let Some(c) = pseudo(i) {
+                            if let Some(k) = clusters.greedy_label(i, c) {
+                                let s = &mut sums[k as usize];
+                                s[0] += f64::from(c[0]);
+                                s[1] += f64::from(c[1]);
+                                s[2] += 1.0;
+                            }
+                        }
+                    }
+                    sums
+                })
+                .collect();
+            let mut sums = vec![[0.0f64; 3]; count];
+            for part in &chunk_sums {
+                for (s, p) in sums.iter_mut().zip(part) {
+                    for t in 0..3 {
+                        s[t] += p[t];
                     }
                 }
-            });
-    }
-    let count = seeds.len();
-    if count == 0 || count > SHEN_MAX_CLUSTERS {
-        return (labels, count);
-    }
-    let mut sums = vec![[0.0f64; 3]; count];
-    for (l, c) in labels.iter().zip(pseudo) {
-        if let (Some(k), Some(c)) = (l, c) {
-            let k = *k as usize;
-            sums[k][0] += f64::from(c[0]);
-            sums[k][1] += f64::from(c[1]);
-            sums[k][2] += 1.0;
-        }
-    }
-    let means: Vec<[f32; 2]> = sums
-        .iter()
-        .map(|s| [(s[0] / s[2]) as f32, (s[1] / s[2]) as f32])
-        .collect();
-    labels.par_iter_mut().zip(pseudo).for_each(|(l, c)| {
-        if let Some(c) = c {
-            let mut best = (0u32, f32::MAX);
-            for (k, m) in means.iter().enumerate() {
-                let d = l1(*c, *m);
-                if d < best.1 {
-                    best = (k as u32, d);
-                }
             }
-            *l = Some(best.0);
+            clusters.means = Some(
+                sums.iter()
+                    .map(|s| [(s[0] / s[2]) as f32, (s[1] / s[2]) as f32])
+                    .collect(),
+            );
         }
-    });
-    (labels, count)
+        let means_s = t.elapsed().as_secs_f64() - mean_s - seeds_s;
+        clusters.ratio = median_ratios(n, count, mean_min, |i| {
+            let p = pixel(i);
+            clusters.label(i, p).map(|k| (k, p))
+        });
+        tracing::trace!(
+            mean_s,
+            seeds_s,
+            means_s,
+            ratios_s = t.elapsed().as_secs_f64() - mean_s - seeds_s - means_s,
+            "intensity-ratio clusters"
+        );
+        clusters
+    }
+
+    /// How many clusters the greedy scan opened.
+    pub fn count(&self) -> usize {
+        self.seeds.len()
+    }
+
+    /// Step 4's greedy label of pixel `i` of pseudo-chromaticity `c`.
+    #[inline]
+    fn greedy_label(&self, i: usize, c: [f32; 2]) -> Option<u32> {
+        self.seeds
+            .iter()
+            .take_while(|(_, at)| *at <= i)
+            .position(|(s, _)| l1(*s, c) < SHEN_CHROMA_THRESHOLD)
+            .map(|k| k as u32)
+    }
+
+    /// The cluster of pixel `i` of cleaned value `p` (`None` outside the mask): its nearest mean after the
+    /// reassignment, or its greedy label where there is none.
+    #[inline]
+    pub fn label(&self, i: usize, p: [f32; 3]) -> Option<u32> {
+        let c = pseudo_chromaticity(p, self.mean_min)?;
+        match &self.means {
+            Some(means) => {
+                let mut best = (0u32, f32::MAX);
+                for (k, m) in means.iter().enumerate() {
+                    let d = l1(c, *m);
+                    if d < best.1 {
+                        best = (k as u32, d);
+                    }
+                }
+                Some(best.0)
+            }
+            None => self.greedy_label(i, c),
+        }
+    }
+
+    /// Step 6: the grey specular of pixel `i` of cleaned value `p`, before the clamp to `[0, I_min]`.
+    #[inline]
+    pub fn grey(&self, i: usize, p: [f32; 3]) -> f32 {
+        grey_of_ratio(p, self.label(i, p).and_then(|k| self.ratio[k as usize]))
+    }
 }
 
 /// Shen and Zheng 2013 on a white-illuminant linear RGB image: diffuse and (grey) specular parts.
 pub fn shen2013(image: ImageRef<'_>) -> Result<Separated, BaselineError> {
-    let inputs = RatioInputs::new(image)?;
-    let (labels, count) = clusters_by_greedy_scan(&inputs.pseudo);
-    Ok(inputs.separate(&labels, count))
+    check_image(image)?;
+    let pixels = clean_pixels(image);
+    let clusters = RatioClusters::from_pixels(pixels.len(), |i| pixels[i]);
+    Ok(separated_from_grey_specular(image.data, |i, p| {
+        clusters.grey(i, p)
+    }))
 }
 
-/// [`shen2013`]'s grey specular per pixel of white-balanced pixels already through [`super::clean`]: the
-/// specular part it would return is this value in every channel. The pseudo-chromaticities go once the
-/// clusters are found, so a 24 Mpixel view costs the pixels, the labels and the result.
-pub(crate) fn shen2013_grey_specular(pixels: Vec<[f32; 3]>) -> Vec<f32> {
+/// [`shen2013`]'s grey specular at the pixels `at` of the `n` white-balanced pixels `pixel(i)`, already
+/// through [`super::clean`] (clamped to `[0, I_min]`): the specular part it would return there is this
+/// value in every channel.
+pub(crate) fn shen2013_grey_specular_at(
+    n: usize,
+    pixel: impl Fn(usize) -> [f32; 3] + Sync,
+    at: &[u32],
+) -> Vec<f32> {
     let t = std::time::Instant::now();
-    let mut inputs = RatioInputs::from_clean_pixels(pixels);
-    let inputs_s = t.elapsed().as_secs_f64();
-    let (labels, count) = clusters_by_greedy_scan(&inputs.pseudo);
-    let clusters_s = t.elapsed().as_secs_f64() - inputs_s;
-    inputs.pseudo = Vec::new();
-    let grey = inputs.grey_specular(&labels, count);
+    let clusters = RatioClusters::from_pixels(n, &pixel);
+    let clusters_s = t.elapsed().as_secs_f64();
+    let grey = at
+        .par_iter()
+        .with_min_len(super::PIXEL_CHUNK)
+        .map(|&i| {
+            let p = pixel(i as usize);
+            grey_clamped(p, clusters.grey(i as usize, p))
+        })
+        .collect();
     tracing::debug!(
-        clusters = count,
-        inputs_s,
+        clusters = clusters.count(),
         clusters_s,
-        grey_s = t.elapsed().as_secs_f64() - inputs_s - clusters_s,
+        grey_s = t.elapsed().as_secs_f64() - clusters_s,
         "intensity ratio"
     );
     grey
@@ -278,18 +402,136 @@ mod tests {
                 data.extend(p);
             }
         }
-        let inputs = RatioInputs::new(ImageRef {
-            width: w as u32,
-            height: h as u32,
-            data: &data,
-        })
-        .unwrap();
-        let (labels, count) = clusters_by_greedy_scan(&inputs.pseudo);
-        assert_eq!(count, 2);
-        assert_eq!(labels[0], None);
-        assert!(labels[12].is_some());
-        assert_ne!(labels[12], labels[17]);
-        assert_eq!(labels[12], labels[w + 13]);
-        assert_eq!(labels[17], labels[5 * w + 19]);
+        let pixels: Vec<[f32; 3]> = data.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+        let clusters = RatioClusters::from_pixels(pixels.len(), |i| pixels[i]);
+        let label = |i: usize| clusters.label(i, pixels[i]);
+        assert_eq!(clusters.count(), 2);
+        assert_eq!(label(0), None);
+        assert!(label(12).is_some());
+        assert_ne!(label(12), label(17));
+        assert_eq!(label(12), label(w + 13));
+        assert_eq!(label(17), label(5 * w + 19));
+    }
+
+    /// Step 4 as the module documentation states it, one pass per seed over the labels: the reference the
+    /// streaming [`RatioClusters`] must agree with.
+    fn labels_by_greedy_scan(pseudo: &[Option<[f32; 2]>]) -> (Vec<Option<u32>>, usize) {
+        let mut labels: Vec<Option<u32>> = vec![None; pseudo.len()];
+        let mut count = 0u32;
+        for i in 0..pseudo.len() {
+            let Some(seed) = pseudo[i] else { continue };
+            if labels[i].is_some() {
+                continue;
+            }
+            for j in i..pseudo.len() {
+                if let (None, Some(c)) = (labels[j], pseudo[j]) {
+                    if l1(seed, c) < SHEN_CHROMA_THRESHOLD {
+                        labels[j] = Some(count);
+                    }
+                }
+            }
+            count += 1;
+        }
+        let count = count as usize;
+        if count == 0 || count > SHEN_MAX_CLUSTERS {
+            return (labels, count);
+        }
+        let mut sums = vec![[0.0f64; 3]; count];
+        for (l, c) in labels.iter().zip(pseudo) {
+            if let (Some(k), Some(c)) = (l, c) {
+                let s = &mut sums[*k as usize];
+                s[0] += f64::from(c[0]);
+                s[1] += f64::from(c[1]);
+                s[2] += 1.0;
+            }
+        }
+        let means: Vec<[f32; 2]> = sums
+            .iter()
+            .map(|s| [(s[0] / s[2]) as f32, (s[1] / s[2]) as f32])
+            .collect();
+        for (l, c) in labels.iter_mut().zip(pseudo) {
+            if let Some(c) = c {
+                let mut best = (0u32, f32::MAX);
+                for (k, m) in means.iter().enumerate() {
+                    let d = l1(*c, *m);
+                    if d < best.1 {
+                        best = (k as u32, d);
+                    }
+                }
+                *l = Some(best.0);
+            }
+        }
+        (labels, count)
+    }
+
+    /// Pixels of `levels` saturations of random hues (each pixel at a random brightness, with a little
+    /// noise) on a dark backdrop: the pseudo-chromaticity plane only sees saturation.
+    fn many_coloured(n: usize, levels: usize, seed: u64) -> Vec<[f32; 3]> {
+        let mut state = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let mut next = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 40) as f32) / (1u64 << 24) as f32
+        };
+        (0..n)
+            .map(|_| {
+                if next() < 0.6 {
+                    return [0.01, 0.012, 0.011];
+                }
+                let sat = (next() * levels as f32).floor() / (levels - 1).max(1) as f32;
+                let mut c = [1.0 - 0.8 * sat; 3];
+                c[(next() * 3.0) as usize % 3] = 1.0;
+                let b = 0.2 + next();
+                c.map(|v| v * b + 0.02 * next())
+            })
+            .collect()
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn pseudo_chromaticity_is_the_extremes_of_all_three_divided(
+            p in proptest::array::uniform3(0.0f32..4.0),
+            mean_min in 0.0f32..1.0,
+        ) {
+            let min = p[0].min(p[1]).min(p[2]);
+            let expected = (min > mean_min).then(|| {
+                let f = p.map(|v| v - min + mean_min);
+                let sum = f[0] + f[1] + f[2];
+                let c = f.map(|v| v / sum);
+                [c[0].min(c[1]).min(c[2]), c[0].max(c[1]).max(c[2])]
+            });
+            let got = pseudo_chromaticity(p, mean_min);
+            proptest::prop_assert_eq!(got.map(|c| c.map(f32::to_bits)), expected.map(|c| c.map(f32::to_bits)));
+        }
+    }
+
+    #[test]
+    fn streaming_clusters_label_as_the_greedy_scan_and_its_reassignment() {
+        // More than 100 clusters cannot happen: seeds 0.3 apart in L1 fill the (min, max) plane with
+        // about 16, so the reassignment always runs.
+        for (levels, seed) in [(2, 1), (4, 2), (9, 3)] {
+            let pixels = many_coloured(40_000, levels, seed);
+            let inputs = RatioInputs::from_clean_pixels(pixels.clone());
+            let (reference, count) = labels_by_greedy_scan(&inputs.pseudo);
+            let clusters = RatioClusters::from_pixels(pixels.len(), |i| pixels[i]);
+            assert_eq!(clusters.count(), count, "{levels} saturations");
+            assert!(count > 1, "{count} clusters of {levels} saturations");
+            for (i, p) in pixels.iter().enumerate() {
+                assert_eq!(clusters.label(i, *p), reference[i], "pixel {i}");
+            }
+            // And the ratios, hence the specular, are those of the labels.
+            let separated = inputs.separate(&reference, count);
+            for (i, p) in pixels.iter().enumerate() {
+                let v = grey_clamped(*p, clusters.grey(i, *p));
+                assert_eq!(
+                    v.to_bits(),
+                    separated.specular[3 * i].to_bits(),
+                    "pixel {i}"
+                );
+            }
+        }
     }
 }
