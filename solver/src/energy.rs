@@ -88,6 +88,8 @@ pub struct Problem {
     pub sphere_basis: Vec<[f64; SH_COUNT]>,
     /// Number of vertices (kept when [`Problem::release_geometry`] frees the positions and normals).
     vertices: usize,
+    /// Usable samples handed over by [`Problem::take_views`], still counted by [`Problem::usable`].
+    taken: usize,
 }
 
 impl Problem {
@@ -104,6 +106,7 @@ impl Problem {
             .collect();
         Problem {
             vertices: positions.len(),
+            taken: 0,
             positions,
             normals,
             views,
@@ -124,9 +127,20 @@ impl Problem {
         self.normals = Vec::new();
     }
 
-    /// `Σ_j |Ω_j|`, the number of pixels in the data terms.
+    /// `Σ_j |Ω_j|`, the number of pixels in the data terms (those handed over by [`Problem::take_views`]
+    /// included).
     pub fn usable(&self) -> usize {
-        self.views.iter().map(|v| v.len()).sum()
+        self.taken + self.views.iter().map(|v| v.len()).sum::<usize>()
+    }
+
+    /// Hands every view's samples over, keeping their count in [`Problem::usable`]: once stage 1's moments
+    /// are gathered ([`crate::moments::Moments::from_problem`]), its fast optimiser needs only the geometry
+    /// and that count, and the samples can become the robust stage's fine problem while it runs. The
+    /// per-pixel energies of [`crate::energy`] must not be evaluated afterwards.
+    pub fn take_views(&mut self) -> Vec<ViewSamples> {
+        let views = std::mem::take(&mut self.views);
+        self.taken += views.iter().map(|v| v.len()).sum::<usize>();
+        views
     }
 }
 

@@ -49,9 +49,11 @@ pub const MAX_LEVELS: u32 = 4;
 /// Share of the largest cross-view differences the chromaticity is estimated from.
 const CHROMA_FRACTION: f64 = 0.01;
 
-/// Up to this many usable pixels stage 1 and the robust stage 2 run side by side (paper size: 5.0 → 3.6 s
-/// at 2 threads). Above it they run one after the other: stage 1 is then a small part of the time, and
-/// holding its problem beside the fine one costs memory (12 × 3000×2000: +0.5 GB for no measurable gain).
+/// Up to this many usable pixels stage 1 iterates beside the robust stage's rounds (paper size: 5.0 → 3.6 s
+/// at 2 threads when the two first ran side by side; 1.88 → 1.60 s, median of 10, once the fine problem was
+/// made from stage 1's samples instead of the images). Above it they run one after the other: stage 1 is
+/// then a small part of the time, and its moments and scratch beside the rounds cost memory for little gain
+/// (12 × 6000×4000: 4.28 million kB resident at the peak, over the 4 GiB bar, for 1-2 s of 75).
 const SIDE_BY_SIDE_SAMPLES: usize = 4_000_000;
 
 /// The default of [`Settings::release_between_samplings`]: 0.9 GB less at stage 1's peak at 12 × 24 Mpixel.
@@ -524,15 +526,28 @@ pub fn separate_into(
     if let (Some(levels), true, Optimizer::Fast, true) =
         (levels, run_mirror, optimizer, side_by_side)
     {
-        drop(coarse_faces.take());
         // The robust stage takes nothing from stage 1 but the light for the albedo (and its chromaticity
         // where the views give none), so the two run side by side: each keeps the cores the other leaves.
+        // Stage 1's fast optimiser reads the samples only to gather its moments; after that they become
+        // the robust stage's fine problem ([`fine_samples_from_coarse`]), and stage 1 iterates beside the
+        // rounds.
         tracing::info!(
             vertices = vertex_count,
             pixels = problem.usable(),
             "stage 1: mirror model, beside the robust stage 2"
         );
-        let normals = problem.normals.clone();
+        let started = std::time::Instant::now();
+        let moments = Moments::from_problem(&problem, input.faces);
+        let gathered_s = started.elapsed().as_secs_f64();
+        tracing::info!(
+            seconds = gathered_s,
+            edges = moments.views.iter().map(|v| v.col.len()).sum::<usize>(),
+            "stage 1: moments gathered"
+        );
+        let coarse = coarse_faces
+            .take()
+            .map(|faces| (problem.take_views(), faces));
+        let (fine, views_chroma) = fine_problem(input, settings, levels, &problem.normals, coarse)?;
         let progress = std::sync::Mutex::new(on_iteration);
         let report = |m: ReflectionModel, i: usize, t: &EnergyTerms| {
             let mut f = progress
@@ -540,47 +555,41 @@ pub fn separate_into(
                 .unwrap_or_else(std::sync::PoisonError::into_inner);
             (*f)(m, i, t)
         };
-        let (first, second) = rayon::join(
-            || {
-                stage_one_fast(
-                    &problem,
-                    input.faces,
-                    &mut params,
-                    weights,
-                    settings.fast,
-                    &mut |m, i, t| report(m, i, t),
-                )
-                .map(|stage| (params, stage))
-            },
-            || {
-                robust_stage(
-                    input,
-                    settings,
-                    levels,
-                    &normals,
-                    None,
-                    None,
-                    &mut |m, i, t| report(m, i, t),
-                )
-            },
-        );
+        let mut first = || {
+            stage_one_on_moments(
+                &problem,
+                &moments,
+                gathered_s,
+                &mut params,
+                weights,
+                settings.fast,
+                &mut |m, i, t| report(m, i, t),
+            )
+        };
+        let (report1, second) = match views_chroma {
+            Some(chroma) => {
+                let (report1, second) = rayon::join(first, || {
+                    robust_rounds(fine, chroma, settings, levels, &mut |m, i, t| {
+                        report(m, i, t)
+                    })
+                });
+                (report1?, second)
+            }
+            // No chromaticity from the views: stage 1's, once it is found.
+            None => {
+                let report1 = first()?;
+                let chroma = project_chroma(params.chroma);
+                let second = robust_rounds(fine, chroma, settings, levels, &mut |m, i, t| {
+                    report(m, i, t)
+                });
+                (report1, second)
+            }
+        };
+        drop(moments);
+        let normals = std::mem::take(&mut problem.normals);
         drop(problem);
-        let (params, report1) = first?;
         log_stage(&report1);
         stages.push(report1);
-        let second = match second? {
-            Some(stage) => stage,
-            None => robust_stage(
-                input,
-                settings,
-                levels,
-                &normals,
-                Some(project_chroma(params.chroma)),
-                None,
-                &mut |m, i, t| report(m, i, t),
-            )?
-            .ok_or(SolverError::NotSeen)?,
-        };
         return separation_from_robust(input, settings, &normals, params, stages, second, on_view);
     }
     if run_mirror {
@@ -615,7 +624,9 @@ pub fn separate_into(
     if let Some(levels) = levels {
         let normals = std::mem::take(&mut problem.normals);
         // The fine problem is made from the input mesh's samples where they are every usable pixel.
-        let coarse = coarse_faces.take().map(|faces| (problem, faces));
+        let coarse = coarse_faces
+            .take()
+            .map(|faces| (problem.take_views(), faces));
         let stage = robust_stage(
             input,
             settings,
@@ -745,18 +756,40 @@ fn stage_one_fast(
 ) -> Result<StageReport, SolverError> {
     let started = std::time::Instant::now();
     let moments = Moments::from_problem(problem, faces);
+    let gathered_s = started.elapsed().as_secs_f64();
     tracing::info!(
-        seconds = started.elapsed().as_secs_f64(),
+        seconds = gathered_s,
         edges = moments.views.iter().map(|v| v.col.len()).sum::<usize>(),
         "stage 1: moments gathered"
     );
-    let mut report = minimise_mirror(problem, &moments, params, weights, settings, on_iteration)?;
-    // The stage's clock starts before the moments, as Adam's starts at its first pass.
-    let gathered = started.elapsed().as_secs_f64() - report.seconds.last().copied().unwrap_or(0.0);
+    stage_one_on_moments(
+        problem,
+        &moments,
+        gathered_s,
+        params,
+        weights,
+        settings,
+        on_iteration,
+    )
+}
+
+/// Stage 1 by the fast optimiser on `moments`, gathered from `problem` in `gathered_s` seconds (the stage's
+/// clock starts before them, as Adam's starts at its first pass). `problem` may have handed its samples over
+/// ([`Problem::take_views`]): only its geometry and sample count are read.
+fn stage_one_on_moments(
+    problem: &Problem,
+    moments: &Moments,
+    gathered_s: f64,
+    params: &mut Params,
+    weights: Weights,
+    settings: FastSettings,
+    on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
+) -> Result<StageReport, SolverError> {
+    let mut report = minimise_mirror(problem, moments, params, weights, settings, on_iteration)?;
     report
         .seconds
         .iter_mut()
-        .for_each(|s| *s += gathered.max(0.0));
+        .for_each(|s| *s += gathered_s.max(0.0));
     Ok(report)
 }
 
@@ -769,20 +802,37 @@ struct RobustStage {
 }
 
 /// The robust variant's stage 2 (see [`crate::robust`]) on the input mesh (whose unit normals are
-/// `normals`) subdivided `levels` times. The light's chromaticity comes from the views' cross-view
-/// differences, else `fallback` (stage 1's); `None` when there is neither.
-///
-/// With `coarse` (the input mesh's problem and its samples' triangles) the fine problem is made from its
-/// samples ([`fine_samples_from_coarse`]), the same samples without rasterizing and reading every view again.
+/// `normals`) subdivided `levels` times: [`fine_problem`], then [`robust_rounds`]. The light's
+/// chromaticity comes from the views' cross-view differences, else `fallback` (stage 1's); `None` when
+/// there is neither.
 fn robust_stage(
     input: &SceneInput<'_>,
     settings: &Settings,
     levels: u32,
     normals: &[[f32; 3]],
     fallback: Option<[f64; 3]>,
-    coarse: Option<(Problem, Vec<SampleFaces>)>,
+    coarse: Option<(Vec<ViewSamples>, Vec<SampleFaces>)>,
     on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
 ) -> Result<Option<RobustStage>, SolverError> {
+    let (fine, chroma) = fine_problem(input, settings, levels, normals, coarse)?;
+    Ok(chroma
+        .or(fallback)
+        .map(|chroma| robust_rounds(fine, chroma, settings, levels, on_iteration)))
+}
+
+/// The robust stage's problem: the input mesh (whose unit normals are `normals`) subdivided `levels`
+/// times, its samples, and the light's chromaticity from the views' cross-view differences (`None` where
+/// they give none). The geometry is released: the rounds and the outputs read only the samples.
+///
+/// With `coarse` (the input mesh's samples and their triangles) the fine problem is made from those
+/// samples ([`fine_samples_from_coarse`]), the same samples without rasterizing and reading every view again.
+fn fine_problem(
+    input: &SceneInput<'_>,
+    settings: &Settings,
+    levels: u32,
+    normals: &[[f32; 3]],
+    coarse: Option<(Vec<ViewSamples>, Vec<SampleFaces>)>,
+) -> Result<(Problem, Option<[f64; 3]>), SolverError> {
     let mut fine_mesh = subdivided(input.vertices, input.faces, Some(normals), None, levels)
         .map_err(SolverError::Mesh)?;
     let t_fine = std::time::Instant::now();
@@ -791,10 +841,10 @@ fn robust_stage(
     let fine_normals = fine_mesh.normals.take().unwrap_or_default();
     let fine_vertices = std::mem::take(&mut fine_mesh.vertices);
     let mut fine = match coarse {
-        Some((coarse, faces)) if faces.len() == coarse.views.len() => {
+        Some((coarse, faces)) if faces.len() == coarse.len() => {
             let vertex_count = fine_vertices.len();
-            let mut views = Vec::with_capacity(coarse.views.len());
-            for (j, (view, tri)) in coarse.views.into_iter().zip(faces).enumerate() {
+            let mut views = Vec::with_capacity(coarse.len());
+            for (j, (view, tri)) in coarse.into_iter().zip(faces).enumerate() {
                 let fine_view =
                     fine_samples_from_coarse(view, tri, levels, &fine_mesh.faces, vertex_count)
                         .map_err(|message| SolverError::View {
@@ -834,11 +884,21 @@ fn robust_stage(
         seconds = t_fine.elapsed().as_secs_f64(),
         "fine problem sampled"
     );
-    let Some(chroma) = chroma_from_cross_view(&fine, CHROMA_FRACTION).or(fallback) else {
-        return Ok(None);
-    };
-    // The rounds and the outputs read only the samples.
+    let chroma = chroma_from_cross_view(&fine, CHROMA_FRACTION);
     fine.release_geometry();
+    Ok((fine, chroma))
+}
+
+/// The robust stage's rounds on `fine` (from [`fine_problem`], `levels` subdivisions of the input mesh)
+/// under the light's chromaticity `chroma`: [`CHROMA_PASSES`] passes, each after the first from the
+/// chromaticity of the previous one's residuals.
+fn robust_rounds(
+    fine: Problem,
+    chroma: [f64; 3],
+    settings: &Settings,
+    levels: u32,
+    on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
+) -> RobustStage {
     tracing::info!(
         levels,
         vertices = fine.vertex_count(),
@@ -887,12 +947,12 @@ fn robust_stage(
         iterations: rounds,
         converged: true,
     };
-    Ok(Some(RobustStage {
+    RobustStage {
         fine,
         result,
         chroma,
         report,
-    }))
+    }
 }
 
 /// The separation from the robust stage 2 and stage 1's `params` (its light makes the albedo).
@@ -934,6 +994,10 @@ fn separation_from_robust(
     // is gigabytes, and the outputs grow while it shrinks.
     let fine_views = std::mem::take(&mut fine.views);
     let mut views = Vec::with_capacity(fine_views.len());
+    // The next view's image, read (decoded on one thread, where its slot was let go) while this one's
+    // outputs are made on the others. Once the intensity-ratio cue held no image-sized buffers, a second
+    // image fits beside the first view's outputs (at 12 × 6000×4000 it had been the run's peak of memory).
+    let mut ahead: Option<Result<HeldImage<'_>, SolverError>> = None;
     for (j, ((view, view_in), g)) in fine_views
         .into_iter()
         .zip(&input.views)
@@ -941,25 +1005,31 @@ fn separation_from_robust(
         .enumerate()
     {
         let t_view = std::time::Instant::now();
-        // Not read ahead as in the samplings: a second image beside the first view's outputs is the run's
-        // peak of memory at full resolution (3.94-3.99 GB against 3.74-3.77 GB at 12 × 6000×4000).
-        let image = held_image(j, view_in)?;
-        let read_s = t_view.elapsed().as_secs_f64();
-        let (made, ratio_s) = {
-            let (view, g) = (&view, &g[..]);
-            let fused = (weight > 0.0)
-                .then(|| fused_with_ratio_cue(j, view, image.view(), g, chroma, weight))
-                .flatten();
-            let ratio_s = t_view.elapsed().as_secs_f64() - read_s;
-            let made = view_output(
-                view,
-                image.view(),
-                &result.diffuse,
-                chroma,
-                fused.as_deref().unwrap_or(g),
-            );
-            (made, ratio_s)
+        let image = match ahead.take() {
+            Some(image) => image?,
+            None => held_image(j, view_in)?,
         };
+        let read_s = t_view.elapsed().as_secs_f64();
+        let next = input.views.get(j + 1);
+        let ((made, ratio_s), next) = rayon::join(
+            || {
+                let (view, g) = (&view, &g[..]);
+                let fused = (weight > 0.0)
+                    .then(|| fused_with_ratio_cue(j, view, image.view(), g, chroma, weight))
+                    .flatten();
+                let ratio_s = t_view.elapsed().as_secs_f64() - read_s;
+                let made = view_output(
+                    view,
+                    image.view(),
+                    &result.diffuse,
+                    chroma,
+                    fused.as_deref().unwrap_or(g),
+                );
+                (made, ratio_s)
+            },
+            || next.map(|v| held_image(j + 1, v)),
+        );
+        ahead = next;
         let made_s = t_view.elapsed().as_secs_f64();
         views.push(made.counts());
         let done = on_view(j, chroma, made).is_break();
@@ -975,6 +1045,11 @@ fn separation_from_robust(
         drop(image);
         view_in.image.release();
         if done {
+            // The view read ahead is not wanted.
+            drop(ahead.take());
+            if let Some(v) = input.views.get(j + 1) {
+                v.image.release();
+            }
             break;
         }
     }
@@ -1350,7 +1425,9 @@ fn view_output<T: Copy + Into<f64> + Sync>(
     let width = view.width as usize;
     let pixels = width * view.height as usize;
     let mut specular = vec![0.0f32; pixels];
-    let mut highlight_free = image.linear().into_owned();
+    // The input everywhere but at the samples, decoded row by row in parallel below (a stored image's
+    // decode on one thread was 0.1-0.2 s of each 24-Mpixel view).
+    let mut highlight_free = vec![0.0f32; 3 * pixels];
     let mut diffuse_image = vec![0.0f32; 3 * pixels];
     let mut on_mesh = vec![false; pixels];
     if width > 0 {
@@ -1363,6 +1440,9 @@ fn view_output<T: Copy + Into<f64> + Sync>(
             .for_each(|(row, (((spec, free), diff), seen))| {
                 let lo = (row * width) as u32;
                 let hi = lo + width as u32;
+                for (x, px) in free.chunks_exact_mut(3).enumerate() {
+                    px.copy_from_slice(&image.rgb(lo as usize + x));
+                }
                 let range = |pix: &[u32]| {
                     let a = pix.partition_point(|&p| p < lo);
                     a..a + pix[a..].partition_point(|&p| p < hi)
@@ -1597,13 +1677,14 @@ mod tests {
         let slotted = separate(&input, &settings).unwrap();
         assert_eq!(reads.load(Ordering::SeqCst), slots.len());
         assert!(slots.iter().all(|s| !s.is_held()));
-        // A large capture's images also go between stage 1's sampling and the fine mesh's: read three times.
+        // A large capture's images also go once stage 1's samples are taken; the fine mesh's samples are
+        // made from those, so the outputs read them a second time only.
         let large = Settings {
             release_between_samplings: 0,
             ..settings
         };
         let twice = separate(&input, &large).unwrap();
-        assert_eq!(reads.load(Ordering::SeqCst), 4 * slots.len());
+        assert_eq!(reads.load(Ordering::SeqCst), 3 * slots.len());
         assert!(slots.iter().all(|s| !s.is_held()));
         for sep in [&slotted, &twice] {
             assert_eq!(sep.chroma, codes.chroma);
