@@ -399,29 +399,20 @@ pub(crate) mod tests {
         image[7] = -0.2;
         image[40] = f32::NAN;
         let illuminant = light.map(f64::from);
-        let codes: Vec<u8> = image
-            .iter()
-            .map(|&v| colmap_io::srgb::srgb8_from_linear(if v.is_finite() { v } else { 0.0 }))
-            .collect();
-        let stored = colmap_io::StoredImage::from_codes8(
-            w as u32,
-            h as u32,
-            codes,
-            colmap_io::Encoding::Srgb,
-        )
-        .unwrap();
+        // The sRGB codes of the image (a value that is not finite stored as 0).
+        let encoded = |encode: fn(f32) -> u16| -> Vec<u16> {
+            image
+                .iter()
+                .map(|&v| encode(if v.is_finite() { v } else { 0.0 }))
+                .collect()
+        };
+        let (w32, h32, srgb) = (w as u32, h as u32, colmap_io::Encoding::Srgb);
+        let codes8 = encoded(|v| u16::from(colmap_io::srgb::srgb8_from_linear(v)));
+        let codes8 = codes8.iter().map(|&c| c as u8).collect();
+        let stored = colmap_io::StoredImage::from_codes8(w32, h32, codes8, srgb).unwrap();
         let decoded = stored.linear().data;
-        let codes16: Vec<u16> = image
-            .iter()
-            .map(|&v| colmap_io::srgb::srgb16_from_linear(if v.is_finite() { v } else { 0.0 }))
-            .collect();
-        let stored16 = colmap_io::StoredImage::from_codes16(
-            w as u32,
-            h as u32,
-            codes16,
-            colmap_io::Encoding::Srgb,
-        )
-        .unwrap();
+        let codes16 = encoded(colmap_io::srgb::srgb16_from_linear);
+        let stored16 = colmap_io::StoredImage::from_codes16(w32, h32, codes16, srgb).unwrap();
         let decoded16 = stored16.linear().data;
         let lent = ImageRef {
             width: w as u32,
