@@ -794,57 +794,81 @@ pub struct MeshDefects {
 
 impl Mesh {
     /// Counts the mesh's defects ([`MeshDefects`]).
+    ///
+    /// The repeated faces and the edges' uses are counted by sorting keys, in parallel, not by hashing: for
+    /// the million faces of a studio mesh a hash map of three million edges took most of a second on one
+    /// core, before any view was read.
     pub fn defects(&self) -> MeshDefects {
-        use std::collections::{HashMap, HashSet};
-        let mut d = MeshDefects::default();
+        use rayon::prelude::*;
         let mut used = vec![false; self.vertices.len()];
-        let mut seen_faces: HashSet<[u32; 3]> = HashSet::with_capacity(self.faces.len());
-        let mut edges: HashMap<(u32, u32), u32> = HashMap::with_capacity(self.faces.len() * 3 / 2);
-        for f in &self.faces {
-            for &v in f {
-                if let Some(u) = used.get_mut(v as usize) {
-                    *u = true;
-                }
-            }
-            let mut key = *f;
-            key.sort_unstable();
-            if !seen_faces.insert(key) {
-                d.duplicate_faces += 1;
-            }
-            let area2 = match (
-                self.vertices.get(f[0] as usize),
-                self.vertices.get(f[1] as usize),
-                self.vertices.get(f[2] as usize),
-            ) {
-                (Some(a), Some(b), Some(c)) => {
-                    let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-                    let w = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-                    let n = [
-                        u[1] * w[2] - u[2] * w[1],
-                        u[2] * w[0] - u[0] * w[2],
-                        u[0] * w[1] - u[1] * w[0],
-                    ];
-                    n[0] * n[0] + n[1] * n[1] + n[2] * n[2]
-                }
-                _ => 0.0,
-            };
-            if key[0] == key[1] || key[1] == key[2] || area2 == 0.0 {
-                d.zero_area_faces += 1;
-            }
-            for (a, b) in [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])] {
-                *edges.entry((a.min(b), a.max(b))).or_insert(0) += 1;
+        for &v in self.faces.iter().flatten() {
+            if let Some(u) = used.get_mut(v as usize) {
+                *u = true;
             }
         }
-        d.unreferenced_vertices = used.iter().filter(|u| !**u).count();
-        for &n in edges.values() {
-            match n {
-                1 => d.boundary_edges += 1,
+        let zero_area_faces = self.faces.par_iter().filter(|f| self.zero_area(f)).count();
+        // A face's corners as a set: its sorted ids, packed in one integer.
+        let mut face_keys: Vec<u128> = self
+            .faces
+            .par_iter()
+            .map(|f| {
+                let mut key = *f;
+                key.sort_unstable();
+                (u128::from(key[0]) << 64) | (u128::from(key[1]) << 32) | u128::from(key[2])
+            })
+            .collect();
+        face_keys.par_sort_unstable();
+        let distinct_faces = runs(&face_keys).count();
+        // An edge whichever way a face walks it: (smaller id, larger id).
+        let mut edge_keys: Vec<u64> = self
+            .faces
+            .par_iter()
+            .flat_map_iter(|f| {
+                [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])]
+                    .map(|(a, b)| (u64::from(a.min(b)) << 32) | u64::from(a.max(b)))
+            })
+            .collect();
+        edge_keys.par_sort_unstable();
+        let (mut boundary_edges, mut non_manifold_edges) = (0, 0);
+        for uses in runs(&edge_keys) {
+            match uses {
+                1 => boundary_edges += 1,
                 2 => {}
-                _ => d.non_manifold_edges += 1,
+                _ => non_manifold_edges += 1,
             }
         }
-        d
+        MeshDefects {
+            zero_area_faces,
+            duplicate_faces: self.faces.len() - distinct_faces,
+            unreferenced_vertices: used.iter().filter(|u| !**u).count(),
+            boundary_edges,
+            non_manifold_edges,
+        }
     }
+
+    /// Whether face `f` has two equal corners or zero area (a corner beyond the vertices counts as zero area).
+    fn zero_area(&self, f: &[u32; 3]) -> bool {
+        if f[0] == f[1] || f[1] == f[2] || f[2] == f[0] {
+            return true;
+        }
+        let corner = |i: usize| self.vertices.get(f[i] as usize);
+        let (Some(a), Some(b), Some(c)) = (corner(0), corner(1), corner(2)) else {
+            return true;
+        };
+        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+        let w = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+        let n = [
+            u[1] * w[2] - u[2] * w[1],
+            u[2] * w[0] - u[0] * w[2],
+            u[0] * w[1] - u[1] * w[0],
+        ];
+        n[0] * n[0] + n[1] * n[1] + n[2] * n[2] == 0.0
+    }
+}
+
+/// The lengths of the runs of equal values in sorted `keys`, in order.
+fn runs<T: PartialEq>(keys: &[T]) -> impl Iterator<Item = usize> + '_ {
+    keys.chunk_by(|a, b| a == b).map(<[T]>::len)
 }
 
 #[cfg(test)]
@@ -1287,6 +1311,70 @@ mod tests {
                 let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
                 prop_assert!(len == 0.0 || (len - 1.0).abs() < 1e-5, "{:?}", n);
             }
+        }
+    }
+
+    /// The defects counted literally, by hashing every face and edge (what `defects` did before it sorted).
+    fn defects_by_hashing(m: &Mesh) -> MeshDefects {
+        use std::collections::{HashMap, HashSet};
+        let mut d = MeshDefects::default();
+        let mut used = vec![false; m.vertices.len()];
+        let mut seen = HashSet::new();
+        let mut edges: HashMap<(u32, u32), u32> = HashMap::new();
+        for f in &m.faces {
+            for &v in f {
+                if let Some(u) = used.get_mut(v as usize) {
+                    *u = true;
+                }
+            }
+            let mut key = *f;
+            key.sort_unstable();
+            if !seen.insert(key) {
+                d.duplicate_faces += 1;
+            }
+            let p = |i: usize| m.vertices.get(f[i] as usize).copied();
+            let area2 = match (p(0), p(1), p(2)) {
+                (Some(a), Some(b), Some(c)) => {
+                    let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+                    let w = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+                    let n = [
+                        u[1] * w[2] - u[2] * w[1],
+                        u[2] * w[0] - u[0] * w[2],
+                        u[0] * w[1] - u[1] * w[0],
+                    ];
+                    n[0] * n[0] + n[1] * n[1] + n[2] * n[2]
+                }
+                _ => 0.0,
+            };
+            if key[0] == key[1] || key[1] == key[2] || area2 == 0.0 {
+                d.zero_area_faces += 1;
+            }
+            for (a, b) in [(f[0], f[1]), (f[1], f[2]), (f[2], f[0])] {
+                *edges.entry((a.min(b), a.max(b))).or_insert(0) += 1;
+            }
+        }
+        d.unreferenced_vertices = used.iter().filter(|u| !**u).count();
+        for &n in edges.values() {
+            match n {
+                1 => d.boundary_edges += 1,
+                2 => {}
+                _ => d.non_manifold_edges += 1,
+            }
+        }
+        d
+    }
+
+    proptest! {
+        /// Sorting counts what hashing counts, on meshes with repeated, flipped, degenerate and dangling faces
+        /// (indices up to 9 over 0-7 vertices, some on one point).
+        #[test]
+        fn defects_by_sorting_are_those_by_hashing(
+            points in prop::collection::vec(prop::sample::select(vec![0.0f32, 1.0, 2.0]), 0..24),
+            faces in prop::collection::vec([0u32..10, 0u32..10, 0u32..10], 0..40),
+        ) {
+            let vertices: Vec<[f32; 3]> = points.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+            let m = Mesh { vertices, normals: None, colors: None, faces };
+            prop_assert_eq!(m.defects(), defects_by_hashing(&m));
         }
     }
 
