@@ -85,13 +85,14 @@ pub const SUPPORT_FULL: f64 = 0.05;
 /// in others, so its support is found even where every view holds part of it.
 pub fn fused_specular(view: &ViewSamples, cross: &[f32], ratio: &[f32], weight: f64) -> Vec<f32> {
     let w = weight.clamp(0.0, 1.0);
+    // Sample by sample in parallel (each value depends on its own sample only; 7 M a 24-Mpixel view).
     let support: Vec<f32> = cross
-        .iter()
+        .par_iter()
         .map(|&g| f32::from(u8::from(g > 0.0)))
         .collect();
     let near = blurred_over_samples(view, support, SUPPORT_SIGMA);
     cross
-        .iter()
+        .par_iter()
         .zip(ratio)
         .zip(near)
         .map(|((&c, &r), n)| {
