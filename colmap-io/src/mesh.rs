@@ -114,13 +114,7 @@ impl Mesh {
                 continue;
             }
             let [a, b, c] = [ia, ib, ic].map(|i| self.vertices[i].map(f64::from));
-            let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-            let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-            let cross = [
-                u[1] * v[2] - u[2] * v[1],
-                u[2] * v[0] - u[0] * v[2],
-                u[0] * v[1] - u[1] * v[0],
-            ];
+            let cross = edge_cross(a, b, c);
             if !cross.iter().all(|c| c.is_finite()) {
                 continue;
             }
@@ -855,15 +849,23 @@ impl Mesh {
         let (Some(a), Some(b), Some(c)) = (corner(0), corner(1), corner(2)) else {
             return true;
         };
-        let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-        let w = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-        let n = [
-            u[1] * w[2] - u[2] * w[1],
-            u[2] * w[0] - u[0] * w[2],
-            u[0] * w[1] - u[1] * w[0],
-        ];
+        let n = edge_cross(*a, *b, *c);
         n[0] * n[0] + n[1] * n[1] + n[2] * n[2] == 0.0
     }
+}
+
+/// `(b − a) × (c − a)`: the normal of triangle `a b c` with twice its area as length.
+fn edge_cross<T>(a: [T; 3], b: [T; 3], c: [T; 3]) -> [T; 3]
+where
+    T: Copy + std::ops::Sub<Output = T> + std::ops::Mul<Output = T>,
+{
+    let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    let w = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+    [
+        u[1] * w[2] - u[2] * w[1],
+        u[2] * w[0] - u[0] * w[2],
+        u[0] * w[1] - u[1] * w[0],
+    ]
 }
 
 /// The lengths of the runs of equal values in sorted `keys`, in order.
@@ -1335,13 +1337,7 @@ mod tests {
             let p = |i: usize| m.vertices.get(f[i] as usize).copied();
             let area2 = match (p(0), p(1), p(2)) {
                 (Some(a), Some(b), Some(c)) => {
-                    let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-                    let w = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-                    let n = [
-                        u[1] * w[2] - u[2] * w[1],
-                        u[2] * w[0] - u[0] * w[2],
-                        u[0] * w[1] - u[1] * w[0],
-                    ];
+                    let n = edge_cross(a, b, c);
                     n[0] * n[0] + n[1] * n[1] + n[2] * n[2]
                 }
                 _ => 0.0,
