@@ -94,16 +94,7 @@ pub fn mirror_intensity_for_view(
 
 /// `R_j(attr)(x)` of eq. (11) for a per-vertex RGB attribute at sample `s`.
 pub fn render3<T: Copy + Into<f64>>(view: &ViewSamples, s: usize, attr: &[[T; 3]]) -> [f64; 3] {
-    let ids = view.vertex_ids(s);
-    let w = view.weights(s);
-    let mut out = [0.0; 3];
-    for t in 0..3 {
-        let a = attr[ids[t] as usize];
-        for c in 0..3 {
-            out[c] += w[t] * a[c].into();
-        }
-    }
-    out
+    render3_at(view.vertex_ids(s), view.bary[s], attr)
 }
 
 /// `R_j(attr)(x)` of eq. (11) for a per-vertex scalar attribute at sample `s`.

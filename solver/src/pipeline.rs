@@ -31,7 +31,7 @@ use crate::model::{
 use crate::moments::Moments;
 use crate::raster::{raster_from_mesh, RasterOptions};
 use crate::ratio_cue::{fused_specular, ratio_specular_from_image};
-use crate::reduce::scatter_to_vertices;
+use crate::reduce::{add_chunk_weighted, scatter_to_vertices};
 use crate::robust::{
     chroma_from_cross_view, chroma_from_residuals, robust_separation, RobustResult, RobustSettings,
     RobustStart,
@@ -1343,21 +1343,14 @@ fn initial_albedo(
             &mut acc,
             |c, local, _| {
                 let mut sum = [0.0f64; 4];
-                for s in view.chunk_range(c) {
-                    let w = view.weights(s);
+                add_chunk_weighted(view, c, local, |s| {
                     let rgb = view.rgb(s).map(f64::from);
-                    for t in 0..3 {
-                        let slot = &mut local[view.corner[s][t] as usize];
-                        for k in 0..3 {
-                            slot[k] += w[t] * rgb[k];
-                        }
-                        slot[3] += w[t];
-                    }
                     for k in 0..3 {
                         sum[k] += rgb[k];
                     }
                     sum[3] += 1.0;
-                }
+                    (rgb, 1.0)
+                });
                 sum
             },
             |sum| crate::reduce::add_into(&mut global, &sum),
@@ -1490,7 +1483,7 @@ fn view_output<T: Copy + Into<f64> + Sync>(
 mod tests {
     use super::*;
     use crate::samples::ImageRef;
-    use crate::test_scene::{look_at, model_scene, ModelScene};
+    use crate::test_scene::{look_at, model_scene, raster_at, ModelScene};
 
     fn angle_degrees(a: [f64; 3], b: [f64; 3]) -> f64 {
         let d = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
@@ -1516,6 +1509,20 @@ mod tests {
         (sum / n as f64).sqrt()
     }
 
+    /// [`rmse_to_diffuse`] of the scene's input and of a separation's highlight-free images.
+    fn rmse_of_input_and_output(scene: &ModelScene, out: &Separation) -> (f64, f64) {
+        let free: Vec<&[f32]> = out
+            .views
+            .iter()
+            .map(|v| v.highlight_free.as_slice())
+            .collect();
+        let input: Vec<&[f32]> = scene.images.iter().map(|v| v.as_slice()).collect();
+        (
+            rmse_to_diffuse(scene, &input),
+            rmse_to_diffuse(scene, &free),
+        )
+    }
+
     #[test]
     fn stage_one_recovers_the_chromaticity_and_fits_the_images() {
         let scene = model_scene(4, 5, 64);
@@ -1537,16 +1544,7 @@ mod tests {
         assert!(angle < 2.0, "C off by {angle}°");
         assert!(last < first / 50.0, "E0 {first} -> {last}");
         // Mirror-only output removes stage 1's specular.
-        let free: Vec<&[f32]> = out
-            .views
-            .iter()
-            .map(|v| v.highlight_free.as_slice())
-            .collect();
-        let input: Vec<&[f32]> = scene.images.iter().map(|v| v.as_slice()).collect();
-        let (before, after) = (
-            rmse_to_diffuse(&scene, &input),
-            rmse_to_diffuse(&scene, &free),
-        );
+        let (before, after) = rmse_of_input_and_output(&scene, &out);
         eprintln!("RMSE to the true diffuse: input {before}, mirror {after}");
         assert!(after < 0.5 * before);
     }
@@ -1717,16 +1715,7 @@ mod tests {
                 st.history.last().unwrap().total
             );
         }
-        let free: Vec<&[f32]> = out
-            .views
-            .iter()
-            .map(|v| v.highlight_free.as_slice())
-            .collect();
-        let input: Vec<&[f32]> = scene.images.iter().map(|v| v.as_slice()).collect();
-        let (before, after) = (
-            rmse_to_diffuse(&scene, &input),
-            rmse_to_diffuse(&scene, &free),
-        );
+        let (before, after) = rmse_of_input_and_output(&scene, &out);
         eprintln!("RMSE to the true diffuse: input {before}, dichromatic {after}");
         assert!(after < before, "{after} >= {before}");
         // Stage 2 starts where stage 1 left the specular: its first data term equals stage 1's last.
@@ -1741,15 +1730,7 @@ mod tests {
         let mut scene = model_scene(2, 6, 96);
         for j in 0..scene.cameras.len() {
             let pose = scene.poses[j];
-            let raster = crate::raster::raster_from_mesh(
-                &scene.cameras[j],
-                &pose.rotation_matrix(),
-                &pose.translation,
-                &scene.vertices,
-                &scene.faces,
-                &RasterOptions::default(),
-            )
-            .unwrap();
+            let raster = raster_at(&scene.cameras[j], &pose, &scene.vertices, &scene.faces);
             for p in 0..scene.coverage[j].len() {
                 let Some((tri, w)) = raster.weights_at(p) else {
                     continue;

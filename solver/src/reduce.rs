@@ -72,6 +72,31 @@ impl VertexSum for [f32; 4] {
     }
 }
 
+/// Adds chunk `c` of `view` into `local` (its chunk-table slots, as [`scatter_to_vertices`] hands them
+/// out): for each sample `value(s)` = (RGB, weight `h`), each corner gets `w_t h` times the RGB and `w_t h`,
+/// `w_t` the corner's barycentric weight. The weighted per-vertex sum behind every per-vertex mean of
+/// observations.
+#[inline]
+pub fn add_chunk_weighted(
+    view: &ViewSamples,
+    c: usize,
+    local: &mut [[f64; 4]],
+    mut value: impl FnMut(usize) -> ([f64; 3], f64),
+) {
+    for s in view.chunk_range(c) {
+        let (v, h) = value(s);
+        let w = view.weights(s);
+        for t in 0..3 {
+            let slot = &mut local[view.corner[s][t] as usize];
+            let wt = w[t] * h;
+            for k in 0..3 {
+                slot[k] += wt * v[k];
+            }
+            slot[3] += wt;
+        }
+    }
+}
+
 /// One chunk's partial per-vertex buffer and its slice of the per-sample output.
 type ChunkBuffers<'a> = (&'a mut [[f64; 4]], Option<&'a mut [f32]>);
 

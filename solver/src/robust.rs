@@ -35,7 +35,7 @@ use rayon::prelude::*;
 use crate::energy::{EnergyTerms, Problem};
 use crate::model::render3;
 use crate::model::widen;
-use crate::reduce::{scatter_to_vertices, VertexSum};
+use crate::reduce::{add_chunk_weighted, scatter_to_vertices, VertexSum};
 use crate::samples::{view_direction, weights_from_bary, SampleColours, ViewSamples, SAMPLE_CHUNK};
 
 /// The least cosine between a vertex's normal and its direction to the camera for a view to enter the
@@ -165,20 +165,7 @@ fn add_view_to_vertices(
         scratch,
         None,
         acc,
-        |c, local, _| {
-            for s in view.chunk_range(c) {
-                let (v, h) = value(s);
-                let w = view.weights(s);
-                for t in 0..3 {
-                    let slot = &mut local[view.corner[s][t] as usize];
-                    let wt = w[t] * h;
-                    for k in 0..3 {
-                        slot[k] += wt * v[k];
-                    }
-                    slot[3] += wt;
-                }
-            }
-        },
+        |c, local, _| add_chunk_weighted(view, c, local, &value),
         |()| {},
     );
 }
@@ -239,26 +226,9 @@ pub fn chroma_from_cross_view(problem: &Problem, fraction: f64) -> Option<[f64; 
     for view in &problem.views {
         // `acc` is zero here: the scatter writes only the view's seen vertices, and the update below
         // clears them again after use, so a view costs its own vertices, not the whole mesh.
-        scatter_to_vertices(
-            view,
-            &mut scratch,
-            None,
-            &mut acc,
-            |c, local, _| {
-                for s in view.chunk_range(c) {
-                    let w = view.weights(s);
-                    let rgb = view.rgb(s).map(f64::from);
-                    for t in 0..3 {
-                        let slot = &mut local[view.corner[s][t] as usize];
-                        for k in 0..3 {
-                            slot[k] += w[t] * rgb[k];
-                        }
-                        slot[3] += w[t];
-                    }
-                }
-            },
-            |()| {},
-        );
+        add_view_to_vertices(view, &mut scratch, &mut acc, |s| {
+            (view.rgb(s).map(f64::from), 1.0)
+        });
         let (positions, normals) = (&problem.positions, &problem.normals);
         lo.par_chunks_mut(64)
             .zip(hi.par_chunks_mut(64))

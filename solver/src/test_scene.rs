@@ -6,7 +6,7 @@ use colmap_io::pose::quaternion_from_matrix;
 use colmap_io::{Camera, CameraModel, Rigid3};
 
 use crate::energy::{Params, Problem};
-use crate::raster::{raster_from_mesh, RasterOptions};
+use crate::raster::{raster_from_mesh, Raster, RasterOptions};
 use crate::samples::{view_samples_from_raster, ImageRef};
 use crate::sh::{fibonacci_sphere, sh_basis, SH_COUNT};
 
@@ -61,6 +61,25 @@ pub fn look_at(centre: [f64; 3], target: [f64; 3]) -> Rigid3 {
         (0..3).all(|i| (0..3).all(|j| (m[i][j] - r[i][j]).abs() < 1e-9))
     });
     pose
+}
+
+/// The raster of `vertices`/`faces` in the view of `camera` at `pose`, default options (the test scenes'
+/// meshes always rasterize).
+pub fn raster_at(
+    camera: &Camera,
+    pose: &Rigid3,
+    vertices: &[[f32; 3]],
+    faces: &[[u32; 3]],
+) -> Raster {
+    raster_from_mesh(
+        camera,
+        &pose.rotation_matrix(),
+        &pose.translation,
+        vertices,
+        faces,
+        &RasterOptions::default(),
+    )
+    .expect("a test scene rasterizes")
 }
 
 /// A square PINHOLE camera of `size` pixels and focal `f`, principal point at the centre.
@@ -125,15 +144,7 @@ pub fn problem_with_random_images(seed: u64, levels: u32, views: usize, size: u6
         .map(|(i, c)| {
             let cam = pinhole(i as u32 + 1, size, f);
             let pose = look_at(c, [0.0; 3]);
-            let raster = raster_from_mesh(
-                &cam,
-                &pose.rotation_matrix(),
-                &pose.translation,
-                &positions,
-                &faces,
-                &RasterOptions::default(),
-            )
-            .unwrap();
+            let raster = raster_at(&cam, &pose, &positions, &faces);
             let image: Vec<f32> = (0..3 * size * size)
                 .map(|_| rng.range(0.0, 0.9) as f32)
                 .collect();
@@ -257,15 +268,7 @@ pub fn model_scene(levels: u32, views: usize, size: u64) -> ModelScene {
     for (i, c) in ring_centres(views, 3.5).into_iter().enumerate() {
         let cam = pinhole(i as u32 + 1, size, f);
         let pose = look_at(c, [0.0; 3]);
-        let raster = raster_from_mesh(
-            &cam,
-            &pose.rotation_matrix(),
-            &pose.translation,
-            &scene.vertices,
-            &scene.faces,
-            &RasterOptions::default(),
-        )
-        .unwrap();
+        let raster = raster_at(&cam, &pose, &scene.vertices, &scene.faces);
         let pixels = (size * size) as usize;
         // A dark grey background that is not the mesh.
         let mut image = vec![0.05f32; 3 * pixels];
