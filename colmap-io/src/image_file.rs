@@ -128,15 +128,17 @@ impl StoredImage {
         codes: Vec<u8>,
         encoding: Encoding,
     ) -> Option<StoredImage> {
-        (codes.len() == 3 * width as usize * height as usize).then(|| StoredImage {
+        let table = match encoding {
+            Encoding::Srgb => crate::srgb::srgb8_table,
+            Encoding::Linear => crate::srgb::linear8_table,
+        };
+        StoredImage::from_samples(
             width,
             height,
-            samples: StoredSamples::Codes8(codes),
-            table: match encoding {
-                Encoding::Srgb => crate::srgb::srgb8_table(),
-                Encoding::Linear => crate::srgb::linear8_table(),
-            },
-        })
+            codes.len(),
+            StoredSamples::Codes8(codes),
+            table,
+        )
     }
 
     /// An image of 16-bit RGB code values (`3 × width × height`, interleaved) under `encoding`; `None` when
@@ -147,14 +149,33 @@ impl StoredImage {
         codes: Vec<u16>,
         encoding: Encoding,
     ) -> Option<StoredImage> {
-        (codes.len() == 3 * width as usize * height as usize).then(|| StoredImage {
+        let table = match encoding {
+            Encoding::Srgb => crate::srgb::srgb16_table,
+            Encoding::Linear => crate::srgb::linear16_table,
+        };
+        StoredImage::from_samples(
             width,
             height,
-            samples: StoredSamples::Codes16(codes),
-            table: match encoding {
-                Encoding::Srgb => crate::srgb::srgb16_table(),
-                Encoding::Linear => crate::srgb::linear16_table(),
-            },
+            codes.len(),
+            StoredSamples::Codes16(codes),
+            table,
+        )
+    }
+
+    /// An image of `samples` (`len` values) decoded by the table `table` makes; `None` unless `len` is
+    /// `3 × width × height` (the check and layout both code constructors share).
+    fn from_samples(
+        width: u32,
+        height: u32,
+        len: usize,
+        samples: StoredSamples,
+        table: fn() -> &'static [f32],
+    ) -> Option<StoredImage> {
+        (len == 3 * width as usize * height as usize).then(|| StoredImage {
+            width,
+            height,
+            samples,
+            table: table(),
         })
     }
 
@@ -448,6 +469,14 @@ struct ExrPixels {
     data: Vec<f32>,
 }
 
+impl ExrPixels {
+    /// Stores the RGB of the pixel at `pos`.
+    fn set(&mut self, pos: exr::math::Vec2<usize>, rgb: [f32; 3]) {
+        let i = 3 * (pos.y() * self.width + pos.x());
+        self.data[i..i + 3].copy_from_slice(&rgb);
+    }
+}
+
 /// A black buffer for an EXR layer of `resolution` (whatever channels are being read).
 fn exr_pixels_for<T>(resolution: exr::math::Vec2<usize>, _channels: &T) -> ExrPixels {
     ExrPixels {
@@ -456,25 +485,71 @@ fn exr_pixels_for<T>(resolution: exr::math::Vec2<usize>, _channels: &T) -> ExrPi
     }
 }
 
+/// An `exr` error as ours: I/O failures stay I/O errors, the rest are decoding problems (one mapping for
+/// every EXR read and write).
+fn error_from_exr(path: &Path, e: exr::error::Error) -> Error {
+    match e {
+        exr::error::Error::Io(io) => Error::io(path, io),
+        other => Error::image(path, format!("EXR: {other}")),
+    }
+}
+
+/// The header of the first layer of the EXR at `path` (read from the file's header only), shared by the
+/// reader and [`image_dimensions`].
+fn exr_header_from_file(path: &Path) -> Result<exr::meta::header::Header> {
+    let meta =
+        exr::meta::MetaData::read_from_file(path, false).map_err(|e| error_from_exr(path, e))?;
+    meta.headers
+        .into_iter()
+        .next()
+        .ok_or_else(|| Error::image(path, "EXR file has no layer"))
+}
+
+/// Width and height of an EXR layer as `u32`, naming the file where one does not fit.
+fn dimensions_from_exr_size(path: &Path, size: exr::math::Vec2<usize>) -> Result<(u32, u32)> {
+    Ok((
+        u32::try_from(size.width()).map_err(|_| Error::image(path, "EXR image too wide"))?,
+        u32::try_from(size.height()).map_err(|_| Error::image(path, "EXR image too tall"))?,
+    ))
+}
+
+/// The RGB samples of the first valid layer of the EXR at `path`, at its largest resolution level, of the
+/// channels `select` adds and collects: the one read behind both the RGB and the grey path of [`read_exr`].
+fn exr_samples_from_file<C, D>(
+    path: &Path,
+    select: impl FnOnce(exr::image::read::specific_channels::ReadZeroChannels) -> C,
+) -> Result<Vec<f32>>
+where
+    C: for<'s> exr::prelude::ReadChannels<'s>,
+    exr::image::read::layers::ReadFirstValidLayer<C>: for<'s> exr::prelude::ReadLayers<
+        's,
+        Layers = exr::image::Layer<exr::image::SpecificChannels<ExrPixels, D>>,
+    >,
+{
+    use exr::prelude::traits::*;
+
+    let channels = select(
+        read()
+            .no_deep_data()
+            .largest_resolution_level()
+            .specific_channels(),
+    );
+    let image = channels
+        .first_valid_layer()
+        .all_attributes()
+        .from_file(path)
+        .map_err(|e| error_from_exr(path, e))?;
+    Ok(image.layer_data.channel_data.pixels.data)
+}
+
 /// Reads the first layer of an EXR file: `R`, `G`, `B` (and `A`, dropped) or a single `Y` channel.
 fn read_exr(path: &Path) -> Result<(RgbImage, ImageInfo)> {
     use exr::prelude::traits::*;
 
-    let exr_error = |e: exr::error::Error| match e {
-        exr::error::Error::Io(io) => Error::io(path, io),
-        other => Error::image(path, format!("EXR: {other}")),
-    };
-    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(exr_error)?;
-    let header = meta
-        .headers
-        .first()
-        .ok_or_else(|| Error::image(path, "EXR file has no layer"))?;
+    let header = exr_header_from_file(path)?;
     let size = header.layer_size;
     check_pixel_count(path, size.width() as u64, size.height() as u64)?;
-    let (width, height) = (
-        u32::try_from(size.width()).map_err(|_| Error::image(path, "EXR image too wide"))?,
-        u32::try_from(size.height()).map_err(|_| Error::image(path, "EXR image too tall"))?,
-    );
+    let (width, height) = dimensions_from_exr_size(path, size)?;
     let channels = &header.channels.list;
     let has = |name: &str| channels.iter().any(|c| c.name.eq(name));
     let bit_depth = if channels
@@ -487,46 +562,24 @@ fn read_exr(path: &Path) -> Result<(RgbImage, ImageInfo)> {
     };
 
     let (data, file_channels) = if has("R") && has("G") && has("B") {
-        let image = read()
-            .no_deep_data()
-            .largest_resolution_level()
-            .specific_channels()
-            .required("R")
-            .required("G")
-            .required("B")
-            .collect_pixels(
-                exr_pixels_for,
-                |c: &mut ExrPixels, pos, (r, g, b): (f32, f32, f32)| {
-                    let i = 3 * (pos.y() * c.width + pos.x());
-                    c.data[i..i + 3].copy_from_slice(&[r, g, b]);
-                },
-            )
-            .first_valid_layer()
-            .all_attributes()
-            .from_file(path)
-            .map_err(exr_error)?;
-        (
-            image.layer_data.channel_data.pixels.data,
-            if has("A") { 4 } else { 3 },
-        )
+        let data = exr_samples_from_file(path, |none| {
+            none.required("R")
+                .required("G")
+                .required("B")
+                .collect_pixels(
+                    exr_pixels_for,
+                    |c: &mut ExrPixels, pos, (r, g, b): (f32, f32, f32)| c.set(pos, [r, g, b]),
+                )
+        })?;
+        (data, if has("A") { 4 } else { 3 })
     } else if has("Y") {
-        let image = read()
-            .no_deep_data()
-            .largest_resolution_level()
-            .specific_channels()
-            .required("Y")
-            .collect_pixels(exr_pixels_for, |c: &mut ExrPixels, pos, (y,): (f32,)| {
-                let i = 3 * (pos.y() * c.width + pos.x());
-                c.data[i..i + 3].copy_from_slice(&[y, y, y]);
-            })
-            .first_valid_layer()
-            .all_attributes()
-            .from_file(path)
-            .map_err(exr_error)?;
-        (
-            image.layer_data.channel_data.pixels.data,
-            if has("A") { 2 } else { 1 },
-        )
+        let data = exr_samples_from_file(path, |none| {
+            none.required("Y")
+                .collect_pixels(exr_pixels_for, |c: &mut ExrPixels, pos, (y,): (f32,)| {
+                    c.set(pos, [y, y, y])
+                })
+        })?;
+        (data, if has("A") { 2 } else { 1 })
     } else {
         let names: Vec<String> = channels.iter().map(|c| c.name.to_string()).collect();
         return Err(Error::image(
@@ -780,10 +833,6 @@ fn write_exr_channels(path: &Path, image: &RgbImage, half: bool, channels: u8) -
     use exr::math::Vec2;
     use exr::meta::attribute::SampleType;
 
-    let exr_error = |e: exr::error::Error| match e {
-        exr::error::Error::Io(io) => Error::io(path, io),
-        other => Error::image(path, format!("EXR: {other}")),
-    };
     let (width, height) = (image.width as usize, image.height as usize);
     let size = Vec2(width, height);
     // Each file channel from the pixel's RGB, in the file's (name) order.
@@ -859,7 +908,7 @@ fn write_exr_channels(path: &Path, image: &RgbImage, half: bool, channels: u8) -
             Ok(())
         },
     )
-    .map_err(exr_error)?;
+    .map_err(|e| error_from_exr(path, e))?;
     failed.map_or(Ok(()), Err)
 }
 
@@ -922,20 +971,7 @@ pub fn image_dimensions(path: impl AsRef<Path>) -> Result<(u32, u32)> {
     let (file, is_exr) = open_and_sniff(path)?;
     if is_exr {
         drop(file);
-        let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|e| match e {
-            exr::error::Error::Io(io) => Error::io(path, io),
-            other => Error::image(path, format!("EXR: {other}")),
-        })?;
-        let size = meta
-            .headers
-            .first()
-            .ok_or_else(|| Error::image(path, "EXR file has no layer"))?
-            .layer_size;
-        let w =
-            u32::try_from(size.width()).map_err(|_| Error::image(path, "EXR image too wide"))?;
-        let h =
-            u32::try_from(size.height()).map_err(|_| Error::image(path, "EXR image too tall"))?;
-        return Ok((w, h));
+        return dimensions_from_exr_size(path, exr_header_from_file(path)?.layer_size);
     }
     let reader = image_reader(path, file)?;
     file_format(path, reader.format())?;

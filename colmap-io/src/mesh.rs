@@ -875,11 +875,12 @@ fn runs<T: PartialEq>(keys: &[T]) -> impl Iterator<Item = usize> + '_ {
 
 #[cfg(test)]
 #[allow(clippy::unwrap_used)] // Tests may unwrap (project rule); library code never does.
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    fn tetrahedron() -> Mesh {
+    /// A unit tetrahedron without normals or colours (the mutation tests build on it too).
+    pub(crate) fn tetrahedron() -> Mesh {
         Mesh {
             vertices: vec![
                 [0.0, 0.0, 0.0],

@@ -534,77 +534,82 @@ fn sample() -> Reconstruction {
 
 const P: &str = "mutated";
 
+/// Runs one binary sparse file: `valid` damaged, read by `parse`; an accepted value re-encoded by `encode`
+/// and read back by `decode`.
+fn run_sparse_binary<T>(
+    file: &'static str,
+    cases: u32,
+    valid: Vec<u8>,
+    parse: impl Fn(&Path, &[u8]) -> crate::Result<Vec<T>>,
+    encode: impl Fn(&[T]) -> crate::Result<Vec<u8>>,
+    decode: impl Fn(&Path, &[u8]) -> crate::Result<Vec<T>>,
+) {
+    let p = Path::new(P);
+    run_bytes(file, cases, valid, Family::Binary, |d| {
+        binary_outcome(parse(p, d), &encode, |d| decode(p, d))
+    });
+}
+
+/// Runs one text sparse file: `valid` damaged, read by `parse`; an accepted value re-encoded by `encode`
+/// and read back by `parse`.
+fn run_sparse_text<T>(
+    file: &'static str,
+    cases: u32,
+    valid: String,
+    parse: impl Fn(&Path, &[u8]) -> crate::Result<Vec<T>>,
+    encode: impl Fn(Vec<T>) -> crate::Result<String>,
+) {
+    let p = Path::new(P);
+    run_bytes(file, cases, valid.into_bytes(), Family::Text, |d| {
+        text_outcome(parse(p, d), &encode, |d| parse(p, d))
+    });
+}
+
 fn sparse_binary(file: &str, cases: u32) {
     let rec = sample();
     let p = Path::new(P);
     let rigs = rec.rigs.clone().unwrap();
     let frames = rec.frames.clone().unwrap();
-    let b = Family::Binary;
     match file {
-        "cameras.bin" => run_bytes(
+        "cameras.bin" => run_sparse_binary(
             "cameras.bin",
             cases,
             cameras_to_bytes(&rec.cameras),
-            b,
-            |d| {
-                binary_outcome(
-                    cameras_checked(p, d),
-                    |v| Ok(cameras_to_bytes(v)),
-                    |d| cameras_from_bytes(p, d),
-                )
-            },
+            cameras_checked,
+            |v| Ok(cameras_to_bytes(v)),
+            cameras_from_bytes,
         ),
-        "images.bin" => run_bytes(
+        "images.bin" => run_sparse_binary(
             "images.bin",
             cases,
             images_to_bytes(p, &rec.images).unwrap(),
-            b,
-            |d| {
-                binary_outcome(
-                    images_from_bytes(p, d),
-                    |v| images_to_bytes(p, v),
-                    |d| images_from_bytes(p, d),
-                )
-            },
+            images_from_bytes,
+            |v| images_to_bytes(p, v),
+            images_from_bytes,
         ),
-        "points3D.bin" => run_bytes(
+        "points3D.bin" => run_sparse_binary(
             "points3D.bin",
             cases,
             points3d_to_bytes(&rec.points3d),
-            b,
-            |d| {
-                binary_outcome(
-                    points3d_from_bytes(p, d),
-                    |v| Ok(points3d_to_bytes(v)),
-                    |d| points3d_from_bytes(p, d),
-                )
-            },
+            points3d_from_bytes,
+            |v| Ok(points3d_to_bytes(v)),
+            points3d_from_bytes,
         ),
-        "rigs.bin" => run_bytes(
+        "rigs.bin" => run_sparse_binary(
             "rigs.bin",
             cases,
             rigs_to_bytes(p, &rigs).unwrap(),
-            b,
-            |d| {
-                binary_outcome(
-                    rigs_from_bytes(p, d),
-                    |v| rigs_to_bytes(p, v),
-                    |d| rigs_from_bytes(p, d),
-                )
-            },
+            rigs_from_bytes,
+            |v| rigs_to_bytes(p, v),
+            rigs_from_bytes,
         ),
-        _ => run_bytes(
+        _ => run_sparse_binary(
             "frames.bin",
             cases,
             frames_to_bytes(p, &frames).unwrap(),
-            b,
-            |d| {
-                binary_outcome(
-                    frames_from_bytes(p, d),
-                    |v| frames_to_bytes(p, v),
-                    |d| frames_from_bytes(p, d),
-                )
-            },
+            frames_from_bytes,
+            |v| frames_to_bytes(p, v),
+            frames_from_bytes,
         ),
     }
 }
@@ -614,7 +619,6 @@ fn sparse_text(file: &str, cases: u32) {
     let p = Path::new(P);
     let rigs = rec.rigs.clone().unwrap();
     let frames = rec.frames.clone().unwrap();
-    let t = Family::Text;
     let with_images = |images| Reconstruction {
         images,
         ..Reconstruction::default()
@@ -624,98 +628,61 @@ fn sparse_text(file: &str, cases: u32) {
         ..Reconstruction::default()
     };
     match file {
-        "cameras.txt" => run_bytes(
+        "cameras.txt" => run_sparse_text(
             "cameras.txt",
             cases,
-            cameras_to_text(&rec.cameras).into_bytes(),
-            t,
-            |d| {
-                text_outcome(
-                    cameras_from_text(p, d),
-                    |v| Ok(cameras_to_text(&v)),
-                    |d| cameras_from_text(p, d),
-                )
-            },
+            cameras_to_text(&rec.cameras),
+            cameras_from_text,
+            |v| Ok(cameras_to_text(&v)),
         ),
-        "images.txt" => run_bytes(
+        "images.txt" => run_sparse_text(
             "images.txt",
             cases,
-            images_to_text(p, &rec, TextDialect::Current)
-                .unwrap()
-                .into_bytes(),
-            t,
-            |d| {
-                text_outcome(
-                    images_from_text(p, d),
-                    |v| images_to_text(p, &with_images(v), TextDialect::Current),
-                    |d| images_from_text(p, d),
-                )
-            },
+            images_to_text(p, &rec, TextDialect::Current).unwrap(),
+            images_from_text,
+            |v| images_to_text(p, &with_images(v), TextDialect::Current),
         ),
-        "points3D.txt" => run_bytes(
+        "points3D.txt" => run_sparse_text(
             "points3D.txt",
             cases,
-            points3d_to_text(&rec).into_bytes(),
-            t,
-            |d| {
-                text_outcome(
-                    points3d_from_text(p, d),
-                    |v| Ok(points3d_to_text(&with_points(v))),
-                    |d| points3d_from_text(p, d),
-                )
-            },
+            points3d_to_text(&rec),
+            points3d_from_text,
+            |v| Ok(points3d_to_text(&with_points(v))),
         ),
-        "rigs.txt" => run_bytes(
+        "rigs.txt" => run_sparse_text(
             "rigs.txt",
             cases,
-            rigs_to_text(&rigs).into_bytes(),
-            t,
-            |d| {
-                text_outcome(
-                    rigs_from_text(p, d),
-                    |v| Ok(rigs_to_text(&v)),
-                    |d| rigs_from_text(p, d),
-                )
-            },
+            rigs_to_text(&rigs),
+            rigs_from_text,
+            |v| Ok(rigs_to_text(&v)),
         ),
-        _ => run_bytes(
+        _ => run_sparse_text(
             "frames.txt",
             cases,
-            frames_to_text(&frames).into_bytes(),
-            t,
-            |d| {
-                text_outcome(
-                    frames_from_text(p, d),
-                    |v| Ok(frames_to_text(&v)),
-                    |d| frames_from_text(p, d),
-                )
-            },
+            frames_to_text(&frames),
+            frames_from_text,
+            |v| Ok(frames_to_text(&v)),
         ),
     }
 }
 
 // ---- PLY ----
 
-/// A small mesh with normals and colours: a tetrahedron whose last face is a quad with a fifth vertex.
+/// A small mesh with normals and colours: the mesh tests' tetrahedron whose last face is moved to a fifth
+/// vertex.
 fn small_mesh() -> Mesh {
-    Mesh {
-        vertices: vec![
-            [0.0, 0.0, 0.0],
-            [1.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0],
-            [0.0, 0.0, 1.0],
-            [1.0, 1.0, 0.5],
-        ],
-        normals: Some(vec![[0.0, 0.0, 1.0]; 5]),
-        colors: Some(vec![
-            [255, 0, 0],
-            [0, 255, 0],
-            [0, 0, 255],
-            [9, 9, 9],
-            [1, 2, 3],
-        ]),
-        faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 4]],
-    }
+    let mut m = crate::mesh::tests::tetrahedron();
+    m.vertices.push([1.0, 1.0, 0.5]);
+    m.faces[3] = [1, 2, 4];
+    m.normals = Some(vec![[0.0, 0.0, 1.0]; 5]);
+    m.colors = Some(vec![
+        [255, 0, 0],
+        [0, 255, 0],
+        [0, 0, 255],
+        [9, 9, 9],
+        [1, 2, 3],
+    ]);
+    m
 }
 
 /// The header every hand-made PLY here uses (`list uchar uint vertex_indices`, as MeshLab writes).

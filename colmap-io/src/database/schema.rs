@@ -134,23 +134,31 @@ impl SchemaInfo {
 
 /// The names of the tables in the file (the first query on a connection: a non-SQLite file fails here).
 pub(crate) fn table_names(conn: &Connection, path: &Path) -> Result<HashSet<String>> {
-    let mut stmt = conn
-        .prepare("SELECT name FROM sqlite_master WHERE type = 'table'")
-        .map_err(|e| crate::database::sqlite_error(path, e))?;
-    let names = stmt
-        .query_map([], |row| row.get::<_, String>(0))
-        .and_then(|rows| rows.collect::<std::result::Result<HashSet<_>, _>>())
-        .map_err(|e| crate::database::sqlite_error(path, e))?;
-    Ok(names)
+    names_from_query(
+        conn,
+        path,
+        "SELECT name FROM sqlite_master WHERE type = 'table'",
+        0,
+    )
 }
 
 /// The column names of `table` (one of this module's known table names, never user input).
 pub(crate) fn column_names(conn: &Connection, path: &Path, table: &str) -> Result<HashSet<String>> {
+    names_from_query(conn, path, &format!("PRAGMA table_info({table})"), 1)
+}
+
+/// The text in column `column` of every row `sql` returns: tables and columns are both listed by a query.
+fn names_from_query(
+    conn: &Connection,
+    path: &Path,
+    sql: &str,
+    column: usize,
+) -> Result<HashSet<String>> {
     let mut stmt = conn
-        .prepare(&format!("PRAGMA table_info({table})"))
+        .prepare(sql)
         .map_err(|e| crate::database::sqlite_error(path, e))?;
     let names = stmt
-        .query_map([], |row| row.get::<_, String>(1))
+        .query_map([], |row| row.get::<_, String>(column))
         .and_then(|rows| rows.collect::<std::result::Result<HashSet<_>, _>>())
         .map_err(|e| crate::database::sqlite_error(path, e))?;
     Ok(names)
@@ -218,13 +226,7 @@ pub(crate) fn detect(conn: &Connection, path: &Path) -> Result<SchemaInfo> {
 /// COLMAP 3.8's tables, in COLMAP's order (`Database::CreateTables`), then its `user_version`.
 pub(crate) fn create_sql_3_8() -> String {
     format!(
-        "CREATE TABLE cameras (
-            camera_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL,
-            model INTEGER NOT NULL,
-            width INTEGER NOT NULL,
-            height INTEGER NOT NULL,
-            params BLOB,
-            prior_focal_length INTEGER NOT NULL);
+        "{CAMERAS_SQL}
         CREATE TABLE images (
             image_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL,
             name TEXT NOT NULL UNIQUE,
@@ -236,33 +238,19 @@ pub(crate) fn create_sql_3_8() -> String {
             prior_tx REAL,
             prior_ty REAL,
             prior_tz REAL,
-            CONSTRAINT image_id_check CHECK(image_id >= 0 and image_id < {max}),
+            CONSTRAINT image_id_check CHECK(image_id >= 0 and image_id < {MAX_NUM_IMAGES}),
             FOREIGN KEY(camera_id) REFERENCES cameras(camera_id));
         CREATE UNIQUE INDEX index_name ON images(name);
-        {keypoints}
+        {KEYPOINTS_SQL}
         CREATE TABLE descriptors (
             image_id INTEGER PRIMARY KEY NOT NULL,
             rows INTEGER NOT NULL,
             cols INTEGER NOT NULL,
             data BLOB,
             FOREIGN KEY(image_id) REFERENCES images(image_id) ON DELETE CASCADE);
-        {matches}
-        CREATE TABLE two_view_geometries (
-            pair_id INTEGER PRIMARY KEY NOT NULL,
-            rows INTEGER NOT NULL,
-            cols INTEGER NOT NULL,
-            data BLOB,
-            config INTEGER NOT NULL,
-            F BLOB,
-            E BLOB,
-            H BLOB,
-            qvec BLOB,
-            tvec BLOB);
-        PRAGMA user_version = {uv};",
-        max = MAX_NUM_IMAGES,
-        keypoints = KEYPOINTS_SQL,
-        matches = MATCHES_SQL,
-        uv = USER_VERSION_3_8,
+        {MATCHES_SQL}
+        {TWO_VIEW_GEOMETRIES_SQL});
+        PRAGMA user_version = {USER_VERSION_3_8};"
     )
 }
 
@@ -283,13 +271,7 @@ pub(crate) fn create_sql_4() -> String {
             sensor_from_rig BLOB,
             FOREIGN KEY(rig_id) REFERENCES rigs(rig_id) ON DELETE CASCADE);
         CREATE UNIQUE INDEX rig_sensor_assignment ON rig_sensors(sensor_id, sensor_type);
-        CREATE TABLE cameras (
-            camera_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL,
-            model INTEGER NOT NULL,
-            width INTEGER NOT NULL,
-            height INTEGER NOT NULL,
-            params BLOB,
-            prior_focal_length INTEGER NOT NULL);
+        {CAMERAS_SQL}
         CREATE TABLE frames (
             frame_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL,
             rig_id INTEGER NOT NULL,
@@ -305,7 +287,7 @@ pub(crate) fn create_sql_4() -> String {
             image_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL,
             name TEXT NOT NULL UNIQUE,
             camera_id INTEGER NOT NULL,
-            CONSTRAINT image_id_check CHECK(image_id >= 0 and image_id < {max}),
+            CONSTRAINT image_id_check CHECK(image_id >= 0 and image_id < {MAX_NUM_IMAGES}),
             FOREIGN KEY(camera_id) REFERENCES cameras(camera_id));
         CREATE UNIQUE INDEX index_name ON images(name);
         CREATE TABLE pose_priors (
@@ -319,7 +301,7 @@ pub(crate) fn create_sql_4() -> String {
             coordinate_system INTEGER NOT NULL);
         CREATE UNIQUE INDEX pose_prior_data_assignment ON
             pose_priors(corr_data_id, corr_sensor_id, corr_sensor_type);
-        {keypoints}
+        {KEYPOINTS_SQL}
         CREATE TABLE descriptors (
             image_id INTEGER PRIMARY KEY NOT NULL,
             type INTEGER NOT NULL,
@@ -327,27 +309,22 @@ pub(crate) fn create_sql_4() -> String {
             cols INTEGER NOT NULL,
             data BLOB,
             FOREIGN KEY(image_id) REFERENCES images(image_id) ON DELETE CASCADE);
-        {matches}
-        CREATE TABLE two_view_geometries (
-            pair_id INTEGER PRIMARY KEY NOT NULL,
-            rows INTEGER NOT NULL,
-            cols INTEGER NOT NULL,
-            data BLOB,
-            config INTEGER NOT NULL,
-            F BLOB,
-            E BLOB,
-            H BLOB,
-            qvec BLOB,
-            tvec BLOB,
+        {MATCHES_SQL}
+        {TWO_VIEW_GEOMETRIES_SQL},
             camera1 BLOB,
             camera2 BLOB);
-        PRAGMA user_version = {uv};",
-        max = MAX_NUM_IMAGES,
-        keypoints = KEYPOINTS_SQL,
-        matches = MATCHES_SQL,
-        uv = USER_VERSION_4_2_1,
+        PRAGMA user_version = {USER_VERSION_4_2_1};"
     )
 }
+
+/// `cameras`: the same in 3.8 and 4.x.
+const CAMERAS_SQL: &str = "CREATE TABLE cameras (
+            camera_id INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL,
+            model INTEGER NOT NULL,
+            width INTEGER NOT NULL,
+            height INTEGER NOT NULL,
+            params BLOB,
+            prior_focal_length INTEGER NOT NULL);";
 
 /// `keypoints`: the same in 3.8 and 4.x.
 const KEYPOINTS_SQL: &str = "CREATE TABLE keypoints (
@@ -363,3 +340,17 @@ const MATCHES_SQL: &str = "CREATE TABLE matches (
             rows INTEGER NOT NULL,
             cols INTEGER NOT NULL,
             data BLOB);";
+
+/// `two_view_geometries` up to `tvec`, without the closing parenthesis: 3.8 ends the table there, 4.2
+/// appends `camera1` and `camera2`.
+const TWO_VIEW_GEOMETRIES_SQL: &str = "CREATE TABLE two_view_geometries (
+            pair_id INTEGER PRIMARY KEY NOT NULL,
+            rows INTEGER NOT NULL,
+            cols INTEGER NOT NULL,
+            data BLOB,
+            config INTEGER NOT NULL,
+            F BLOB,
+            E BLOB,
+            H BLOB,
+            qvec BLOB,
+            tvec BLOB";

@@ -8,7 +8,8 @@ use std::path::Path;
 
 use super::rig::{DataId, Frame, Rig, RigSensor, SensorId, SensorType};
 use super::{
-    check_writable, read_file, write_file, Image, Point2D, Point3D, Reconstruction, TrackElement,
+    check_writable, part_path, reconstruction_from_dir, write_parts, EncodedParts, Image,
+    PartParsers, Point2D, Point3D, Reconstruction, TrackElement,
 };
 use crate::camera::{Camera, CameraModel};
 use crate::error::{Error, Result};
@@ -28,42 +29,20 @@ const RIG_SENSOR_MIN: usize = 4 + 4 + 1;
 const FRAME_MIN: usize = 4 + 4 + 7 * 8 + 4;
 const DATA_ID_SIZE: usize = 4 + 4 + 8;
 
+/// The binary extension and parsers.
+const BINARY: PartParsers = PartParsers {
+    ext: "bin",
+    cameras: cameras_from_bytes,
+    images: images_from_bytes,
+    points3d: points3d_from_bytes,
+    rigs: rigs_from_bytes,
+    frames: frames_from_bytes,
+};
+
 /// Reads the model in `dir` from `cameras.bin`, `images.bin`, `points3D.bin`, and `rigs.bin` /
 /// `frames.bin` where they exist.
 pub fn read_binary(dir: impl AsRef<Path>) -> Result<Reconstruction> {
-    let dir = dir.as_ref();
-    let read = |name: &str| {
-        let path = dir.join(name);
-        let bytes = read_file(&path)?;
-        Ok::<_, Error>((path, bytes))
-    };
-    let optional = |name: &str| {
-        let path = dir.join(name);
-        if path.exists() {
-            read_file(&path).map(|b| Some((path, b)))
-        } else {
-            Ok(None)
-        }
-    };
-    let (path, bytes) = read("cameras.bin")?;
-    let cameras = cameras_from_bytes(&path, &bytes)?;
-    let (path, bytes) = read("images.bin")?;
-    let images = images_from_bytes(&path, &bytes)?;
-    let (path, bytes) = read("points3D.bin")?;
-    let points3d = points3d_from_bytes(&path, &bytes)?;
-    let rigs = optional("rigs.bin")?
-        .map(|(p, b)| rigs_from_bytes(&p, &b))
-        .transpose()?;
-    let frames = optional("frames.bin")?
-        .map(|(p, b)| frames_from_bytes(&p, &b))
-        .transpose()?;
-    Ok(Reconstruction {
-        cameras,
-        images,
-        points3d,
-        rigs,
-        frames,
-    })
+    reconstruction_from_dir(dir.as_ref(), &BINARY)
 }
 
 /// Writes the model into `dir` as `cameras.bin`, `images.bin`, `points3D.bin`, plus `rigs.bin` /
@@ -71,30 +50,22 @@ pub fn read_binary(dir: impl AsRef<Path>) -> Result<Reconstruction> {
 pub fn write_binary(dir: impl AsRef<Path>, rec: &Reconstruction) -> Result<()> {
     let dir = dir.as_ref();
     check_writable(dir, "bin", rec)?;
-    let images_path = dir.join("images.bin");
-    let images = images_to_bytes(&images_path, &rec.images)?;
-    let rigs_path = dir.join("rigs.bin");
-    let rigs = rec
-        .rigs
-        .as_deref()
-        .map(|r| rigs_to_bytes(&rigs_path, r))
-        .transpose()?;
-    let frames_path = dir.join("frames.bin");
-    let frames = rec
-        .frames
-        .as_deref()
-        .map(|f| frames_to_bytes(&frames_path, f))
-        .transpose()?;
-    write_file(&dir.join("cameras.bin"), &cameras_to_bytes(&rec.cameras))?;
-    write_file(&images_path, &images)?;
-    write_file(&dir.join("points3D.bin"), &points3d_to_bytes(&rec.points3d))?;
-    if let Some(rigs) = rigs {
-        write_file(&rigs_path, &rigs)?;
-    }
-    if let Some(frames) = frames {
-        write_file(&frames_path, &frames)?;
-    }
-    Ok(())
+    let parts = EncodedParts {
+        cameras: cameras_to_bytes(&rec.cameras),
+        images: images_to_bytes(&part_path(dir, "images", "bin"), &rec.images)?,
+        points3d: points3d_to_bytes(&rec.points3d),
+        rigs: rec
+            .rigs
+            .as_deref()
+            .map(|r| rigs_to_bytes(&part_path(dir, "rigs", "bin"), r))
+            .transpose()?,
+        frames: rec
+            .frames
+            .as_deref()
+            .map(|f| frames_to_bytes(&part_path(dir, "frames", "bin"), f))
+            .transpose()?,
+    };
+    write_parts(dir, "bin", &parts)
 }
 
 /// A cursor over a whole file; errors carry the byte offset, the caller adds the file and record.

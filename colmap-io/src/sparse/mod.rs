@@ -15,7 +15,7 @@ pub(crate) mod text;
 #[allow(clippy::unwrap_used)] // tests may unwrap
 pub(crate) mod tests;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
@@ -133,11 +133,7 @@ const REQUIRED: [&str; 3] = ["cameras", "images", "points3D"];
 /// prefers them too), else `Text` when all three `.txt` files are, else `None`.
 pub fn detect_format(dir: impl AsRef<Path>) -> Option<SparseFormat> {
     let dir = dir.as_ref();
-    let has_all = |ext: &str| {
-        REQUIRED
-            .iter()
-            .all(|n| dir.join(format!("{n}.{ext}")).is_file())
-    };
+    let has_all = |ext: &str| REQUIRED.iter().all(|n| part_path(dir, n, ext).is_file());
     if has_all("bin") {
         Some(SparseFormat::Binary)
     } else if has_all("txt") {
@@ -160,6 +156,88 @@ pub fn read_reconstruction(dir: impl AsRef<Path>) -> Result<(Reconstruction, Spa
     }
 }
 
+/// The file of part `name` (`cameras`, `rigs`, ...) of the model in `dir` in the encoding with extension
+/// `ext`: every reader, writer and check names the files the same way.
+fn part_path(dir: &Path, name: &str, ext: &str) -> PathBuf {
+    dir.join(format!("{name}.{ext}"))
+}
+
+/// One encoding's file extension and its parser of each part, so that one reader serves both encodings.
+struct PartParsers {
+    /// `"bin"` or `"txt"`.
+    ext: &'static str,
+    /// `cameras.{ext}`.
+    cameras: fn(&Path, &[u8]) -> Result<Vec<Camera>>,
+    /// `images.{ext}`.
+    images: fn(&Path, &[u8]) -> Result<Vec<Image>>,
+    /// `points3D.{ext}`.
+    points3d: fn(&Path, &[u8]) -> Result<Vec<Point3D>>,
+    /// `rigs.{ext}`.
+    rigs: fn(&Path, &[u8]) -> Result<Vec<Rig>>,
+    /// `frames.{ext}`.
+    frames: fn(&Path, &[u8]) -> Result<Vec<Frame>>,
+}
+
+/// The model in `dir` read with one encoding's parsers: the three required parts, then rigs and frames
+/// where their files exist (the reader behind [`read_binary`] and [`read_text`]).
+fn reconstruction_from_dir(dir: &Path, parsers: &PartParsers) -> Result<Reconstruction> {
+    let ext = parsers.ext;
+    Ok(Reconstruction {
+        cameras: part_from_file(&part_path(dir, "cameras", ext), parsers.cameras)?,
+        images: part_from_file(&part_path(dir, "images", ext), parsers.images)?,
+        points3d: part_from_file(&part_path(dir, "points3D", ext), parsers.points3d)?,
+        rigs: optional_part_from_file(&part_path(dir, "rigs", ext), parsers.rigs)?,
+        frames: optional_part_from_file(&part_path(dir, "frames", ext), parsers.frames)?,
+    })
+}
+
+/// One part parsed from its file.
+fn part_from_file<T>(path: &Path, parse: fn(&Path, &[u8]) -> Result<T>) -> Result<T> {
+    parse(path, &read_file(path)?)
+}
+
+/// One optional part parsed from its file, `None` where the file does not exist.
+fn optional_part_from_file<T>(
+    path: &Path,
+    parse: fn(&Path, &[u8]) -> Result<T>,
+) -> Result<Option<T>> {
+    if path.exists() {
+        part_from_file(path, parse).map(Some)
+    } else {
+        Ok(None)
+    }
+}
+
+/// A model's files, encoded, before any is written (so that an encoding error leaves the folder as it was).
+struct EncodedParts {
+    /// `cameras.{ext}`.
+    cameras: Vec<u8>,
+    /// `images.{ext}`.
+    images: Vec<u8>,
+    /// `points3D.{ext}`.
+    points3d: Vec<u8>,
+    /// `rigs.{ext}`, `None` where the model has no rigs.
+    rigs: Option<Vec<u8>>,
+    /// `frames.{ext}`, `None` where the model has no frames.
+    frames: Option<Vec<u8>>,
+}
+
+/// Writes the encoded parts into `dir` with extension `ext` in COLMAP's order, a part the model lacks not
+/// at all (an existing file of it is left alone): the writing behind [`write_binary`] and
+/// [`write_text_dialect`].
+fn write_parts(dir: &Path, ext: &str, parts: &EncodedParts) -> Result<()> {
+    write_file(&part_path(dir, "cameras", ext), &parts.cameras)?;
+    write_file(&part_path(dir, "images", ext), &parts.images)?;
+    write_file(&part_path(dir, "points3D", ext), &parts.points3d)?;
+    if let Some(rigs) = &parts.rigs {
+        write_file(&part_path(dir, "rigs", ext), rigs)?;
+    }
+    if let Some(frames) = &parts.frames {
+        write_file(&part_path(dir, "frames", ext), frames)?;
+    }
+    Ok(())
+}
+
 /// Reads a whole file, naming it on failure.
 fn read_file(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).map_err(|e| Error::io(path, e))
@@ -176,7 +254,7 @@ fn check_writable(dir: &Path, ext: &str, rec: &Reconstruction) -> Result<()> {
     for c in &rec.cameras {
         if c.params.len() != c.model.num_params() {
             return Err(Error::format(
-                dir.join(format!("cameras.{ext}")),
+                part_path(dir, "cameras", ext),
                 format!(
                     "camera {}: model {} takes {} parameters, the camera has {}",
                     c.camera_id,
@@ -190,7 +268,7 @@ fn check_writable(dir: &Path, ext: &str, rec: &Reconstruction) -> Result<()> {
     for r in rec.rigs.iter().flatten() {
         if r.ref_sensor.is_none() && !r.sensors.is_empty() {
             return Err(Error::format(
-                dir.join(format!("rigs.{ext}")),
+                part_path(dir, "rigs", ext),
                 format!("rig {}: has sensors but no reference sensor", r.rig_id),
             ));
         }

@@ -23,48 +23,27 @@ use serde::Serialize;
 
 use super::rig::{DataId, Frame, Rig, RigSensor, SensorId, SensorType};
 use super::{
-    check_writable, read_file, write_file, Image, Point2D, Point3D, Reconstruction, TrackElement,
+    check_writable, part_path, read_file, reconstruction_from_dir, write_parts, EncodedParts,
+    Image, PartParsers, Point2D, Point3D, Reconstruction, TrackElement,
 };
 use crate::camera::{Camera, CameraModel};
 use crate::error::{Error, Result};
 use crate::pose::Rigid3;
 
+/// The text extension and parsers.
+const TEXT: PartParsers = PartParsers {
+    ext: "txt",
+    cameras: cameras_from_text,
+    images: images_from_text,
+    points3d: points3d_from_text,
+    rigs: rigs_from_text,
+    frames: frames_from_text,
+};
+
 /// Reads the model in `dir` from `cameras.txt`, `images.txt`, `points3D.txt`, and `rigs.txt` /
 /// `frames.txt` where they exist.
 pub fn read_text(dir: impl AsRef<Path>) -> Result<Reconstruction> {
-    let dir = dir.as_ref();
-    let read = |name: &str| {
-        let path = dir.join(name);
-        let bytes = read_file(&path)?;
-        Ok::<_, Error>((path, bytes))
-    };
-    let optional = |name: &str| {
-        let path = dir.join(name);
-        if path.exists() {
-            read_file(&path).map(|b| Some((path, b)))
-        } else {
-            Ok(None)
-        }
-    };
-    let (path, bytes) = read("cameras.txt")?;
-    let cameras = cameras_from_text(&path, &bytes)?;
-    let (path, bytes) = read("images.txt")?;
-    let images = images_from_text(&path, &bytes)?;
-    let (path, bytes) = read("points3D.txt")?;
-    let points3d = points3d_from_text(&path, &bytes)?;
-    let rigs = optional("rigs.txt")?
-        .map(|(p, b)| rigs_from_text(&p, &b))
-        .transpose()?;
-    let frames = optional("frames.txt")?
-        .map(|(p, b)| frames_from_text(&p, &b))
-        .transpose()?;
-    Ok(Reconstruction {
-        cameras,
-        images,
-        points3d,
-        rigs,
-        frames,
-    })
+    reconstruction_from_dir(dir.as_ref(), &TEXT)
 }
 
 /// Which COLMAP version's text writer to match byte for byte (they differ only at the end of a non-empty
@@ -118,21 +97,17 @@ pub fn write_text_dialect(
 ) -> Result<()> {
     let dir = dir.as_ref();
     check_writable(dir, "txt", rec)?;
-    let images_path = dir.join("images.txt");
-    let images = images_to_text(&images_path, rec, dialect)?;
-    write_file(
-        &dir.join("cameras.txt"),
-        cameras_to_text(&rec.cameras).as_bytes(),
-    )?;
-    write_file(&images_path, images.as_bytes())?;
-    write_file(&dir.join("points3D.txt"), points3d_to_text(rec).as_bytes())?;
-    if let Some(rigs) = &rec.rigs {
-        write_file(&dir.join("rigs.txt"), rigs_to_text(rigs).as_bytes())?;
-    }
-    if let Some(frames) = &rec.frames {
-        write_file(&dir.join("frames.txt"), frames_to_text(frames).as_bytes())?;
-    }
-    Ok(())
+    let parts = EncodedParts {
+        cameras: cameras_to_text(&rec.cameras).into_bytes(),
+        images: images_to_text(&part_path(dir, "images", "txt"), rec, dialect)?.into_bytes(),
+        points3d: points3d_to_text(rec).into_bytes(),
+        rigs: rec.rigs.as_deref().map(|r| rigs_to_text(r).into_bytes()),
+        frames: rec
+            .frames
+            .as_deref()
+            .map(|f| frames_to_text(f).into_bytes()),
+    };
+    write_parts(dir, "txt", &parts)
 }
 
 /// A double as C++'s `operator<<` writes it at `precision(17)` (printf `%.17g`), including glibc's
