@@ -143,26 +143,20 @@ impl AtomicOutput {
             }
             std::fs::rename(&self.final_dir, &old)
                 .with_context(|| format!("moving the old {} aside", self.final_dir.display()))?;
-            std::fs::rename(&self.partial_dir, &self.final_dir).with_context(|| {
-                format!(
-                    "renaming {} to {}",
-                    self.partial_dir.display(),
-                    self.final_dir.display()
-                )
-            })?;
+            rename_with_context(&self.partial_dir, &self.final_dir)?;
             std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
         } else {
-            std::fs::rename(&self.partial_dir, &self.final_dir).with_context(|| {
-                format!(
-                    "renaming {} to {}",
-                    self.partial_dir.display(),
-                    self.final_dir.display()
-                )
-            })?;
+            rename_with_context(&self.partial_dir, &self.final_dir)?;
         }
         self.committed = true;
         Ok(self.final_dir.clone())
     }
+}
+
+/// Renames `from` to `to`, naming both on failure.
+fn rename_with_context(from: &Path, to: &Path) -> Result<()> {
+    std::fs::rename(from, to)
+        .with_context(|| format!("renaming {} to {}", from.display(), to.display()))
 }
 
 /// Flushes the folder's entries to disk where the platform allows (best effort: a failure only costs durability).

@@ -49,16 +49,27 @@ pub fn shade(
     material: &SurfaceMaterial,
     lighting: &Lighting,
 ) -> Shading {
+    let s = specular_scalar(normal, view_dir, material, lighting);
+    shading_from(material, lighting, normal, s)
+}
+
+/// The diffuse of `material` under `lighting` at unit `normal` (Lambert: albedo × C × irradiance / π) and
+/// the specular `specular` along the light's colour: what [`shade`] and [`shade_skin`] make of their parts.
+fn shading_from(
+    material: &SurfaceMaterial,
+    lighting: &Lighting,
+    normal: [f64; 3],
+    specular: f64,
+) -> Shading {
     let c = lighting.chroma;
     let e = lighting.irradiance(normal).max(0.0) / std::f64::consts::PI;
-    let s = specular_scalar(normal, view_dir, material, lighting);
     Shading {
         diffuse: [
             material.albedo[0] * c[0] * e,
             material.albedo[1] * c[1] * e,
             material.albedo[2] * c[2] * e,
         ],
-        specular: scale(c, s),
+        specular: scale(c, specular),
     }
 }
 
@@ -74,18 +85,9 @@ pub fn shade_skin(
     lighting: &Lighting,
 ) -> Shading {
     let material = skin.material(p);
-    let c = lighting.chroma;
-    let e = lighting.irradiance(normal).max(0.0) / std::f64::consts::PI;
     let bumped = skin.bumped_normal(p, normal);
     let s = specular_scalar(bumped, view_dir, &material, lighting);
-    Shading {
-        diffuse: [
-            material.albedo[0] * c[0] * e,
-            material.albedo[1] * c[1] * e,
-            material.albedo[2] * c[2] * e,
-        ],
-        specular: scale(c, s),
-    }
+    shading_from(&material, lighting, normal, s)
 }
 
 /// Mild sensor noise on linear values, in place: Gaussian with variance `read_sigma² + shot_gain · v`
