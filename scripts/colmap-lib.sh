@@ -52,6 +52,17 @@ step() {
   printf '# %s: done in %ss\n' "$name" "$((SECONDS - t0))" >>"$LOG"
 }
 
+dense_mesh() { # dense_mesh DENSE: COLMAP's dense stereo, fusion and Poisson mesh in an undistorted workspace
+  # DENSE (image_undistorter's output), ending in DENSE/meshed-poisson.ply; needs a CUDA build of COLMAP
+  local dense=$1
+  step patch_match_stereo "$COLMAP" patch_match_stereo --workspace_path "$dense" --workspace_format COLMAP \
+    --PatchMatchStereo.geom_consistency true
+  step stereo_fusion "$COLMAP" stereo_fusion --workspace_path "$dense" --workspace_format COLMAP \
+    --input_type geometric --output_path "$dense/fused.ply"
+  step poisson_mesher "$COLMAP" poisson_mesher --input_path "$dense/fused.ply" \
+    --output_path "$dense/meshed-poisson.ply"
+}
+
 # colmap_version: the first line of `colmap -h` ("COLMAP 3.8 -- Structure-from-Motion ...") without the tail.
 colmap_version() {
   "$COLMAP" -h 2>&1 | head -n 1 | sed 's/ --.*//'

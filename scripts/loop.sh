@@ -148,12 +148,7 @@ dense_pass() { # dense_pass DIR IMAGES: a new mesh DIR/dense/meshed-poisson.ply 
   local dir=$1 imgs=$2
   step image_undistorter "$COLMAP" image_undistorter --image_path "$imgs" --input_path "$dir/sparse" \
     --output_path "$dir/dense" --output_type COLMAP
-  step patch_match_stereo "$COLMAP" patch_match_stereo --workspace_path "$dir/dense" --workspace_format COLMAP \
-    --PatchMatchStereo.geom_consistency true
-  step stereo_fusion "$COLMAP" stereo_fusion --workspace_path "$dir/dense" --workspace_format COLMAP \
-    --input_type geometric --output_path "$dir/dense/fused.ply"
-  step poisson_mesher "$COLMAP" poisson_mesher --input_path "$dir/dense/fused.ply" \
-    --output_path "$dir/dense/meshed-poisson.ply"
+  dense_mesh "$dir/dense"
 }
 
 finish_round() { # finish_round N: the table, then the rename that makes the round complete

@@ -144,12 +144,7 @@ else
 fi
 
 if [ "$run_dense" = yes ]; then
-  step patch_match_stereo "$COLMAP" patch_match_stereo --workspace_path "$ws/dense" --workspace_format COLMAP \
-    --PatchMatchStereo.geom_consistency true
-  step stereo_fusion "$COLMAP" stereo_fusion --workspace_path "$ws/dense" --workspace_format COLMAP \
-    --input_type geometric --output_path "$ws/dense/fused.ply"
-  step poisson_mesher "$COLMAP" poisson_mesher --input_path "$ws/dense/fused.ply" \
-    --output_path "$ws/dense/meshed-poisson.ply"
+  dense_mesh "$ws/dense"
   say "mesh: $ws/dense/meshed-poisson.ply (poisson_mesher)"
 else
   if [ "$dense" = none ]; then why="--dense none"
