@@ -13,6 +13,9 @@ What the issue asks and what is asserted:
   EVALUATION.md gives every figure, and the ones this test does not assert (at 12 views of 600x800 the cleaned
   pass has about 10% fewer points with track length >= 3, and its points are farther from the true surface).
 - without CUDA the scripts say in one line that dense stereo is skipped and why, and keep the input mesh;
+- with a stand-in COLMAP that says it has CUDA (the real one for the sparse steps), reconstruct.sh runs
+  patch_match_stereo, stereo_fusion and poisson_mesher in order on the undistorted workspace, and `hlr run`
+  finds the mesh they leave (the real dense steps need a CUDA build, which no machine here has);
 - a killed loop leaves its complete rounds intact and a rerun goes on from the last one.
 """
 
@@ -52,8 +55,9 @@ def colmap_has_cuda() -> bool:
 CUDA = colmap_has_cuda()
 
 
-def script(hlr, name: str, *args, check: bool = True, timeout: float = 600) -> subprocess.CompletedProcess:
-    env = dict(os.environ, HLR_BIN=str(hlr), PYTHON=sys.executable)
+def script(hlr, name: str, *args, check: bool = True, timeout: float = 600,
+           env: dict | None = None) -> subprocess.CompletedProcess:
+    env = dict(os.environ, HLR_BIN=str(hlr), PYTHON=sys.executable, **(env or {}))
     argv = [sys.executable, str(SCRIPTS / name)] if name.endswith(".py") else [str(SCRIPTS / name)]
     p = subprocess.run([*argv, *map(str, args)], capture_output=True, text=True, env=env, timeout=timeout)
     if check and p.returncode != 0:
@@ -333,6 +337,91 @@ def test_reconstruct_sh_dense_cuda_without_cuda_is_refused_before_writing(hlr, a
                "--dense", "cuda", check=False)
     assert p.returncode == 2 and "--dense cuda: this COLMAP" in p.stderr and "without CUDA" in p.stderr
     assert not (tmp_path / "w").exists()
+
+
+# A COLMAP that says it has CUDA: the real one for the sparse steps (its SIFT on the CPU: the GPU's needs a
+# display here), and for the three dense ones something that writes what the next step reads (the synthetic
+# workspace's mesh stands for Poisson's). So the dense branch's commands, their order and the mesh's hand-over
+# to `hlr run` are checked on a machine without CUDA.
+STAND_IN_COLMAP = r"""#!/bin/bash
+out=""; prev=""; args=()
+for a in "$@"; do
+  [ "$prev" = --output_path ] && out=$a
+  case $prev in --SiftExtraction.use_gpu|--SiftMatching.use_gpu) a=0 ;; esac
+  args+=("$a"); prev=$a
+done
+case "$1" in
+  -h|help|"") "$REAL_COLMAP" -h 2>&1 | sed 's/without CUDA/with CUDA/' ;;
+  patch_match_stereo) echo "stand-in patch_match_stereo" ;;
+  stereo_fusion) printf 'ply\nformat ascii 1.0\nelement vertex 0\nend_header\n' > "$out" ;;
+  poisson_mesher) cp "$STAND_IN_MESH" "$out" ;;
+  *) exec "$REAL_COLMAP" "${args[@]}" ;;
+esac
+"""
+
+
+def test_reconstruct_sh_dense_branch_with_a_colmap_that_has_cuda(hlr, arc_images, tmp_path):
+    stand_in = tmp_path / "bin/colmap"
+    stand_in.parent.mkdir()
+    stand_in.write_text(STAND_IN_COLMAP)
+    stand_in.chmod(0o755)
+    mesh = arc_images / "dense/meshed-poisson.ply"
+    env = dict(COLMAP=str(stand_in), REAL_COLMAP=shutil.which("colmap"), STAND_IN_MESH=str(mesh))
+    w = tmp_path / "w"
+    p = script(hlr, "reconstruct.sh", "--images", arc_images / "images", "--workspace", w, *THREADS, env=env)
+    assert "dense stereo skipped" not in p.stderr, p.stderr
+    d = w / "dense"
+    expected = [
+        "feature_extractor ",
+        "exhaustive_matcher ",
+        "mapper ",
+        f"image_undistorter --image_path {w}/images",
+        f"patch_match_stereo --workspace_path {d} --workspace_format COLMAP "
+        "--PatchMatchStereo.geom_consistency true",
+        f"stereo_fusion --workspace_path {d} --workspace_format COLMAP --input_type geometric "
+        f"--output_path {d}/fused.ply",
+        f"poisson_mesher --input_path {d}/fused.ply --output_path {d}/meshed-poisson.ply",
+    ]
+    log = (w / "reconstruct.log").read_text()
+    at = [log.find(f"+ {stand_in} {e}") for e in expected]
+    assert all(a >= 0 for a in at) and at == sorted(at), (at, log[-3000:])
+    # With CUDA the SIFT extraction and matching are asked for on the GPU.
+    assert "--SiftExtraction.use_gpu 1" in log and "--SiftMatching.use_gpu 1" in log
+    assert (d / "meshed-poisson.ply").read_bytes() == mesh.read_bytes()
+    info = json.loads(run_hlr(hlr, "inspect", "--workspace", w, "--json").stdout)
+    assert Path(info["mesh"]["path"]).resolve() == (d / "meshed-poisson.ply").resolve()
+
+
+def test_loop_sh_with_a_colmap_that_has_cuda_meshes_each_round_and_uses_the_mesh(hlr, small_ws, tmp_path):
+    stand_in = tmp_path / "bin/colmap"
+    stand_in.parent.mkdir()
+    stand_in.write_text(STAND_IN_COLMAP)
+    stand_in.chmod(0o755)
+    mesh = small_ws / "dense/meshed-poisson.ply"
+    env = dict(COLMAP=str(stand_in), REAL_COLMAP=shutil.which("colmap"), STAND_IN_MESH=str(mesh))
+    loop = tmp_path / "loop"
+    p = script(hlr, "loop.sh", "--workspace", small_ws, "--out", loop, "--iterations", 2, *THREADS, *HLR_ARGS,
+               env=env)
+    assert "dense stereo skipped" not in p.stderr, p.stderr
+    for n in (1, 2):
+        d = loop / f"round_{n}.partial/dense"
+        log = (loop / f"round_{n}/colmap.log").read_text()
+        at = [log.find(f"+ {stand_in} {e}") for e in (
+            "point_triangulator ",
+            f"image_undistorter --image_path {loop}/round_{n}.partial/clean/images",
+            f"patch_match_stereo --workspace_path {d} ",
+            f"stereo_fusion --workspace_path {d} ",
+            f"poisson_mesher --input_path {d}/fused.ply --output_path {d}/meshed-poisson.ply",
+        )]
+        assert all(a >= 0 for a in at) and at == sorted(at), (n, at, log[-3000:])
+        assert (loop / f"round_{n}/dense/meshed-poisson.ply").read_bytes() == mesh.read_bytes()
+    records = {r["round"]: r for r in hlr_loop.measure(loop)}
+    assert records[1]["mesh_source"] == "input"
+    assert records[2]["mesh_source"] == "round 1 poisson_mesher"
+    assert Path(records[2]["mesh"]).resolve() == (loop / "round_1/dense/meshed-poisson.ply").resolve()
+    # Round 1's mesh stood in for round 2's new one: the same inputs, the same cleaned images.
+    for image in sorted((loop / "round_1/clean/images").iterdir()):
+        assert (loop / "round_2/clean/images" / image.name).read_bytes() == image.read_bytes(), image.name
 
 
 @pytest.mark.parametrize("name", ["reconstruct.sh", "loop.sh", "loop.py"])
