@@ -360,13 +360,19 @@ esac
 """
 
 
-def test_reconstruct_sh_dense_branch_with_a_colmap_that_has_cuda(hlr, arc_images, tmp_path):
-    stand_in = tmp_path / "bin/colmap"
+def stand_in_colmap(folder: Path, mesh: Path) -> tuple[Path, dict]:
+    """STAND_IN_COLMAP written to `folder/bin/colmap`, with the environment that makes the scripts use it and
+    its poisson_mesher leave `mesh`."""
+    stand_in = folder / "bin/colmap"
     stand_in.parent.mkdir()
     stand_in.write_text(STAND_IN_COLMAP)
     stand_in.chmod(0o755)
+    return stand_in, dict(COLMAP=str(stand_in), REAL_COLMAP=shutil.which("colmap"), STAND_IN_MESH=str(mesh))
+
+
+def test_reconstruct_sh_dense_branch_with_a_colmap_that_has_cuda(hlr, arc_images, tmp_path):
     mesh = arc_images / "dense/meshed-poisson.ply"
-    env = dict(COLMAP=str(stand_in), REAL_COLMAP=shutil.which("colmap"), STAND_IN_MESH=str(mesh))
+    stand_in, env = stand_in_colmap(tmp_path, mesh)
     w = tmp_path / "w"
     p = script(hlr, "reconstruct.sh", "--images", arc_images / "images", "--workspace", w, *THREADS, env=env)
     assert "dense stereo skipped" not in p.stderr, p.stderr
@@ -393,12 +399,8 @@ def test_reconstruct_sh_dense_branch_with_a_colmap_that_has_cuda(hlr, arc_images
 
 
 def test_loop_sh_with_a_colmap_that_has_cuda_meshes_each_round_and_uses_the_mesh(hlr, small_ws, tmp_path):
-    stand_in = tmp_path / "bin/colmap"
-    stand_in.parent.mkdir()
-    stand_in.write_text(STAND_IN_COLMAP)
-    stand_in.chmod(0o755)
     mesh = small_ws / "dense/meshed-poisson.ply"
-    env = dict(COLMAP=str(stand_in), REAL_COLMAP=shutil.which("colmap"), STAND_IN_MESH=str(mesh))
+    stand_in, env = stand_in_colmap(tmp_path, mesh)
     loop = tmp_path / "loop"
     p = script(hlr, "loop.sh", "--workspace", small_ws, "--out", loop, "--iterations", 2, *THREADS, *HLR_ARGS,
                env=env)
