@@ -6,7 +6,7 @@
 # BENCHMARKS.md with the machine (nproc, CPU model, memory), the date, the load average and this command.
 #
 #   scripts/bench.sh [--sizes paper,3000x2000,6000x4000] [--runs 5] [--big-runs 1] [--threads 1,2]
-#                    [--variants robust,paper] [--timeout 3600] [--mem-limit-gib G] [--no-criterion]
+#                    [--variants robust,coarse,paper] [--timeout 3600] [--mem-limit-gib G] [--no-criterion]
 #                    [--no-runs] [--no-race] [--race-only] [--no-append]
 #
 # Run `scripts/bench.sh --help` for the flags. Workspaces are cached under ${HLR_BENCH_DIR:-/tmp/hlr-bench}/<size>/
@@ -31,7 +31,11 @@ Options:
                      median is reported (default 5)
   --big-runs N       runs of each configuration at larger sizes (3000x2000, 6000x4000) (default 1)
   --threads LIST     `hlr run --threads` values and RAYON_NUM_THREADS of the criterion benches (default 1,2)
-  --variants LIST    `hlr run --variant` values (default robust,paper)
+  --variants LIST    what to run (default robust,paper):
+                       robust     the default, `--variant robust` (the diffuse on the subdivided mesh)
+                       coarse     `--variant robust --diffuse-resolution 0`: the diffuse on the input mesh,
+                                  what the subdivision is measured against
+                       paper      `--variant paper`
   --timeout S        limit of each synth and each run in seconds; past it the row says so (default 3600)
   --mem-limit-gib G  address-space limit of each synth and run (ulimit -v), so that a size too big for the
                      machine fails alone instead of pushing the machine out of memory
@@ -100,7 +104,7 @@ for t in "${threads[@]}"; do is_count "$t" || die "--threads '$threads_list': '$
 IFS=, read -r -a variant_names <<<"$variants"
 [ ${#variant_names[@]} -gt 0 ] || die "--variants: empty list"
 for v in "${variant_names[@]}"; do
-  case "$v" in robust|paper) ;; *) die "--variants '$variants': '$v' is not robust or paper" ;; esac
+  case "$v" in robust|coarse|paper) ;; *) die "--variants '$variants': '$v' is not robust, coarse or paper" ;; esac
 done
 mem_total_kib=$(awk '/^MemTotal:/ {print $2}' /proc/meminfo)
 if [ -z "$mem_limit_gib" ]; then
@@ -337,7 +341,11 @@ if [ "$do_runs" = 1 ]; then
         for opt in "${optimizers[@]}"; do
           opt_label=${opt:-${optimizer_default:+default ($optimizer_default)}}
           opt_label=${opt_label:-"no flag"}
-          cmd=("$hlr" run --workspace "$ws" --out "$dir/out" --overwrite -q --variant "$variant" --threads "$t")
+          cmd=("$hlr" run --workspace "$ws" --out "$dir/out" --overwrite -q --threads "$t")
+          case "$variant" in
+            coarse) cmd+=(--variant robust --diffuse-resolution 0) ;;
+            *) cmd+=(--variant "$variant") ;;
+          esac
           [ -z "$opt" ] || cmd+=(--optimizer "$opt")
           walls=(); solves=(); cpus=(); rss_max=0; status=ok
           for ((k = 1; k <= n; k++)); do
@@ -481,7 +489,7 @@ if [ ${#synth_rows[@]} -gt 0 ]; then
 fi
 if [ ${#run_rows[@]} -gt 0 ]; then
   emit ""
-  emit "\`hlr run --workspace W --out O --overwrite -q --variant V --threads T [--optimizer X]\`, end to end: wall"
+  emit "\`hlr run --workspace W --out O --overwrite -q --variant V --threads T [--optimizer X]\` (variant coarse: \`--variant robust --diffuse-resolution 0\`), end to end: wall"
   emit "time median (min-max) of the runs, CPU time (user + sys) median, the solver's time (report.json timings_s.solve)"
   emit "median, wall seconds per Mpixel of input, peak resident memory (largest over the runs, /usr/bin/time -v), the"
   emit "iterations of each stage and the objective each reached (stages[].final.total):"
