@@ -10,11 +10,16 @@ Every number comes from `hlr synth`, `hlr run` and `hlr eval --json` run here; n
   intensity ratio alone under the multi-view light (`--method shen2013 --light-chroma multiview`).
   --paper-rows (default variant): the paper's method beside it (`--variant paper`: stage 1 alone, both stages
   to the stopping rule, and both stages stopped at 20 iterations).
+  --coarse-row (default variant): the default with its diffuse on the input mesh (`--diffuse-resolution 0`),
+  what resolving the diffuse at about a pixel (the subdivided mesh) gains.
   --oracle: a perfect removal that keeps the camera's noise (scripts/oracle.py), the floor of any removal.
+  --denoised-rows: the input and the default's output after a non-local-means denoise (scikit-image, σ =
+  DENOISE_SIGMA, h = 0.8 σ), which removes no highlight: how much of the SSIM the sensor noise decides.
   --noise-scale S: `hlr synth --noise-scale S`, the sensor noise of a capture resized 1/S times down (the
   paper's 800x400 crops of 24-Mpixel photographs were; 1, the default, is a native sensor pixel's).
 Usage: scripts/evaluate.sh [--out DIR] [--seeds 1,2,3] [--lights warm,cool] [--ppv 4] [--views-table]
-       [--variant paper|robust] [--cues] [--paper-rows] [--oracle] [--noise-scale S] [--width W --height H]
+       [--variant paper|robust] [--cues] [--paper-rows] [--coarse-row]
+       [--oracle] [--denoised-rows] [--noise-scale S] [--width W --height H]
 """
 
 from __future__ import annotations
@@ -56,6 +61,27 @@ def oracle(ws: Path) -> dict:
     return score(out, ws)
 
 
+# The noise of a mid-tone native `hlr synth` pixel on the 0-1 sRGB scale is about 0.01: NL-means with σ = 0.01 and
+# h = 0.8 σ (scikit-image's documentation advises an h below σ once σ is given; 5×5 patches, 13×13 search) removes
+# most of the noise and little of the skin texture.
+DENOISE_SIGMA = 0.01
+
+
+def denoised(images: Path, out: Path) -> Path:
+    """`out/images/<name>`: every image of `images` after scikit-image's NL-means, re-encoded to 8 bits."""
+    import numpy as np
+    from PIL import Image
+    from skimage.restoration import denoise_nl_means
+    for src in sorted(p for p in images.rglob("*") if p.is_file()):
+        a = np.asarray(Image.open(src).convert("RGB")).astype(np.float64) / 255.0
+        b = denoise_nl_means(a, h=0.8 * DENOISE_SIGMA, sigma=DENOISE_SIGMA, patch_size=5, patch_distance=6,
+                             channel_axis=-1, fast_mode=True)
+        dst = out / "images" / src.relative_to(images)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray((np.clip(b, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)).save(dst)
+    return out
+
+
 def score(pred: Path, ws: Path) -> dict:
     return json.loads(hlr("eval", "--pred", pred, "--gt", ws / "ground_truth", "--json"))
 
@@ -93,7 +119,11 @@ def main() -> None:
     ap.add_argument("--views-table", action="store_true", help="Table 4")
     ap.add_argument("--cues", action="store_true", help="rows for each cue of the default alone")
     ap.add_argument("--paper-rows", action="store_true", help="rows for the paper's method beside the default")
+    ap.add_argument("--coarse-row", action="store_true",
+                    help="a row for the default with the diffuse on the input mesh (--diffuse-resolution 0)")
     ap.add_argument("--oracle", action="store_true", help="a row for a perfect removal that keeps the noise")
+    ap.add_argument("--denoised-rows", action="store_true",
+                    help="rows for the input and the default's output after an NL-means denoise")
     ap.add_argument("--noise-scale", type=float, default=1.0, help="hlr synth --noise-scale")
     a = ap.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
@@ -107,6 +137,13 @@ def main() -> None:
                   "paper, 20 iterations per stage (--max-iters 20)": ["--max-iters", "20"]}
     if a.paper_rows:
         rows |= {k: [] for k in paper_rows}
+    coarse = "default, diffuse on the input mesh (--diffuse-resolution 0)"
+    if a.coarse_row:
+        rows[coarse] = []
+    dn_input = f"input, NL-means denoised (sigma {DENOISE_SIGMA:g}, h 0.8 sigma; no highlight removed)"
+    dn_default = "Ours D., NL-means denoised (the same)"
+    if a.denoised_rows:
+        rows[dn_input], rows[dn_default] = [], []
     perfect = "perfect removal, noise kept (scripts/oracle.py)"
     if a.oracle:
         rows[perfect] = []
@@ -126,6 +163,12 @@ def main() -> None:
         if a.paper_rows:
             for i, (name, flags) in enumerate(paper_rows.items()):
                 rows[name].append(run(ws, f"paper{i}", "--variant", "paper", *flags)[0])
+        if a.coarse_row:
+            rows[coarse].append(run(ws, "coarse", "--diffuse-resolution", "0", *vflag)[0])
+        if a.denoised_rows:
+            rows[dn_input].append(score(denoised(ws / "images", ws.parent / f"{ws.name}-input-nlm"), ws))
+            rows[dn_default].append(score(denoised(ws.parent / f"{ws.name}-full" / "images",
+                                                   ws.parent / f"{ws.name}-full-nlm"), ws))
         if a.oracle:
             rows[perfect].append(oracle(ws))
         chroma.append(chroma_error_deg(rep, ws))

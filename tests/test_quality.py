@@ -5,7 +5,8 @@ default (robust) variant beats both of its stages and the input, with a smaller 
 The issue's RMSE bar (at most 50% of the input's) is asserted; its SSIM bar (at least 0.97) is not: on this data
 no removal reaches it, not even a perfect one that keeps the camera's noise (EVALUATION.md gives the figures).
 The default also beats its own cross-view cue alone (`--ratio-weight 0`): the intensity-ratio cue it fuses in
-is what takes the sheen every view shares.
+is what takes the sheen every view shares. And it beats itself with the diffuse on the input mesh
+(`--diffuse-resolution 0`): a diffuse sample per pixel holds the skin texture that one per 17 pixels cannot.
 
 The last tests hold every bar, SSIM included, on captures with the sensor noise of images resized 2x down
 (`hlr synth --noise-scale 0.5`), as the paper's 800x400 crops of 24-Mpixel photographs were: on a fine mesh
@@ -58,7 +59,8 @@ PAPER = {"paper1": ["--variant", "paper", "--model", "mirror"], "paper2": ["--va
 
 @pytest.fixture(scope="module")
 def results(hlr, ws):
-    return scored_runs(hlr, ws, PAPER | {"robust": [], "cross": ["--ratio-weight", "0"]})
+    return scored_runs(hlr, ws, PAPER | {"robust": [], "cross": ["--ratio-weight", "0"],
+                                         "coarse": ["--diffuse-resolution", "0"]})
 
 
 def test_paper_stage2_reproduces_the_failure(results):
@@ -80,6 +82,12 @@ def test_the_ratio_cue_improves_on_the_cross_view_cue_alone(results):
     assert r["rmse_x100"]["mean"] < 0.9 * c["rmse_x100"]["mean"]
     assert r["ssim"]["mean"] > c["ssim"]["mean"]
     assert r["rmse_x100"]["rsd"] < c["rmse_x100"]["rsd"]
+
+
+def test_the_subdivided_diffuse_beats_the_diffuse_on_the_input_mesh(results):
+    r, c = results["robust"], results["coarse"]
+    assert r["rmse_x100"]["mean"] < 0.98 * c["rmse_x100"]["mean"]
+    assert r["ssim"]["mean"] > c["ssim"]["mean"] + 0.002
 
 
 def test_default_finds_the_light_colour(results):
