@@ -18,7 +18,9 @@ from __future__ import annotations
 import json
 import math
 
+import pycolmap
 import pytest
+from PIL import Image
 
 from conftest import run_hlr
 
@@ -88,6 +90,20 @@ def test_the_subdivided_diffuse_beats_the_diffuse_on_the_input_mesh(results):
     r, c = results["robust"], results["coarse"]
     assert r["rmse_x100"]["mean"] < 0.98 * c["rmse_x100"]["mean"]
     assert r["ssim"]["mean"] > c["ssim"]["mean"] + 0.002
+
+
+def test_what_is_scored_is_the_colmap_workspace_pycolmap_reads(results, ws):
+    """The scores are of real COLMAP workspaces: pycolmap reads the input's model and the default's output model
+    alike, and every image it registers is in the output, at its camera's size."""
+    assert results["robust"]["ssim"]["count"] == 8
+    rec_in = pycolmap.Reconstruction(str(ws / "sparse/0"))
+    rec_out = pycolmap.Reconstruction(str(ws.parent / "robust" / "sparse/0"))
+    names = sorted(im.name for im in rec_in.images.values())
+    assert len(names) == 8 and names == sorted(im.name for im in rec_out.images.values())
+    for im in rec_out.images.values():
+        cam = rec_out.cameras[im.camera_id]
+        with Image.open(ws.parent / "robust" / "images" / im.name) as out:
+            assert out.size == (cam.width, cam.height), im.name
 
 
 def test_default_finds_the_light_colour(results):
