@@ -8,8 +8,6 @@
 //! so a per-vertex result on the fine mesh restricts to the coarse mesh by truncation. An edge shared by two
 //! triangles gets one midpoint, so a watertight mesh stays watertight.
 
-use std::collections::HashMap;
-
 use rayon::prelude::*;
 
 use crate::raster::{Raster, NO_HIT};
@@ -51,15 +49,14 @@ pub fn subdivided_once(
     let mut out_v = vertices.to_vec();
     let mut out_n = normals.map(|n| n.to_vec());
     let mut out_c = colors.map(|c| c.to_vec());
-    let mut edge_vertex: HashMap<(u32, u32), u32> = HashMap::with_capacity(faces.len() * 3 / 2 + 1);
+    let mut edges = EdgeTable::of(vertices.len(), faces);
     let mut out_f = Vec::with_capacity(4 * faces.len());
     for f in faces {
         let mut m = [0u32; 3];
         for e in 0..3 {
             let (a, b) = (f[e], f[(e + 1) % 3]);
-            let key = (a.min(b), a.max(b));
-            m[e] = match edge_vertex.get(&key) {
-                Some(&id) => id,
+            m[e] = match edges.find(a, b) {
+                Some(id) => id,
                 None => {
                     let id = u32::try_from(out_v.len())
                         .map_err(|_| "subdivision exceeds 2^32 vertices".to_string())?;
@@ -75,7 +72,7 @@ pub fn subdivided_once(
                     if let (Some(o), Some(c)) = (out_c.as_mut(), colors) {
                         o.push(mid(c[a as usize], c[b as usize]));
                     }
-                    edge_vertex.insert(key, id);
+                    edges.insert(a, b, id);
                     id
                 }
             };
@@ -92,6 +89,65 @@ pub fn subdivided_once(
         normals: out_n,
         colors: out_c,
     })
+}
+
+/// The midpoints made so far, by edge: each edge is filed under its smaller end, in a slot range sized by
+/// that vertex's count of face edges, so a lookup scans the few edges of one vertex instead of hashing.
+///
+/// Why not a hash map: the subdivision runs on one thread (a new vertex's id is the order in which the faces
+/// first meet its edge), and at 12 × 24 Mpixel it makes 6 M midpoints in the second level; a `HashMap` of
+/// edge keys spent 1.4 s of the run there, most of it hashing and missing the cache (BENCHMARKS.md).
+struct EdgeTable {
+    /// Where vertex `v`'s slots begin (`v`'s count of face edges whose smaller end it is, summed before it).
+    start: Vec<u32>,
+    /// How many of vertex `v`'s slots are filled.
+    filled: Vec<u32>,
+    /// Per slot, the edge's larger end and its midpoint's id.
+    slots: Vec<(u32, u32)>,
+}
+
+impl EdgeTable {
+    /// An empty table with room for every edge of `faces` on `vertex_count` vertices.
+    fn of(vertex_count: usize, faces: &[[u32; 3]]) -> EdgeTable {
+        let mut start = vec![0u32; vertex_count + 1];
+        for f in faces {
+            for e in 0..3 {
+                start[f[e].min(f[(e + 1) % 3]) as usize + 1] += 1;
+            }
+        }
+        for v in 0..vertex_count {
+            start[v + 1] += start[v];
+        }
+        EdgeTable {
+            slots: vec![(0, 0); start[vertex_count] as usize],
+            filled: vec![0; vertex_count],
+            start,
+        }
+    }
+
+    /// The slots holding edge `(a, b)`'s smaller end's edges so far, and that end's index.
+    fn filed(&self, a: u32, b: u32) -> (usize, u32) {
+        let lo = a.min(b) as usize;
+        (lo, self.start[lo])
+    }
+
+    /// The midpoint of edge `(a, b)` (either orientation), if made.
+    fn find(&self, a: u32, b: u32) -> Option<u32> {
+        let (lo, base) = self.filed(a, b);
+        let hi = a.max(b);
+        let base = base as usize;
+        self.slots[base..base + self.filled[lo] as usize]
+            .iter()
+            .find(|s| s.0 == hi)
+            .map(|s| s.1)
+    }
+
+    /// Files midpoint `id` of edge `(a, b)`, not yet filed (each face edge has its slot, so there is room).
+    fn insert(&mut self, a: u32, b: u32, id: u32) {
+        let (lo, base) = self.filed(a, b);
+        self.slots[base as usize + self.filled[lo] as usize] = (a.max(b), id);
+        self.filled[lo] += 1;
+    }
 }
 
 /// `levels` levels of midpoint subdivision (0 returns the input unchanged).
@@ -184,6 +240,23 @@ mod tests {
     use super::*;
     use crate::test_scene::icosphere;
     use proptest::prelude::*;
+    use std::collections::HashMap;
+
+    /// The midpoints' ids by a hash map of edges, in the order the faces first meet them: what the edge
+    /// table must give.
+    fn midpoint_ids_by_hashing(faces: &[[u32; 3]], vertex_count: usize) -> Vec<[u32; 3]> {
+        let mut ids: HashMap<(u32, u32), u32> = HashMap::new();
+        faces
+            .iter()
+            .map(|f| {
+                [0, 1, 2].map(|e| {
+                    let (a, b) = (f[e], f[(e + 1) % 3]);
+                    let next = (vertex_count + ids.len()) as u32;
+                    *ids.entry((a.min(b), a.max(b))).or_insert(next)
+                })
+            })
+            .collect()
+    }
 
     /// Every undirected edge of a closed manifold mesh is used by exactly two faces, once in each direction.
     fn is_watertight(faces: &[[u32; 3]]) -> bool {
@@ -331,6 +404,32 @@ mod tests {
             for p in &s.vertices {
                 let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
                 prop_assert!(r <= scale * 1.0001);
+            }
+        }
+
+        #[test]
+        fn the_edge_table_numbers_midpoints_as_a_hash_map_would(
+            faces in prop::collection::vec(prop::array::uniform3(0u32..12), 0..60),
+        ) {
+            // Any faces on 12 vertices: shared, repeated and degenerate edges, and both orientations.
+            let v: Vec<[f32; 3]> = (0..12).map(|i| [i as f32, (i * i) as f32, 1.0]).collect();
+            let s = subdivided_once(&v, &faces, None, None).unwrap();
+            let ids = midpoint_ids_by_hashing(&faces, v.len());
+            let distinct = ids.iter().flatten().collect::<std::collections::HashSet<_>>().len();
+            prop_assert_eq!(s.vertices.len(), v.len() + distinct);
+            for (t, m) in ids.iter().enumerate() {
+                let f = faces[t];
+                prop_assert_eq!(&s.faces[4 * t..4 * t + 4], &[
+                    [f[0], m[0], m[2]],
+                    [m[0], f[1], m[1]],
+                    [m[2], m[1], f[2]],
+                    [m[0], m[1], m[2]],
+                ]);
+                // Each midpoint is that of the edge's ends, in the orientation the faces first met it.
+                for e in 0..3 {
+                    let (a, b) = (v[f[e] as usize], v[f[(e + 1) % 3] as usize]);
+                    prop_assert_eq!(s.vertices[m[e] as usize], mid(a, b));
+                }
             }
         }
     }
