@@ -743,8 +743,6 @@ struct RoundBuffers {
     along: Vec<f32>,
     /// `g` per sample: the residual along `C`, smoothed within the view, through the garrote of `μ`.
     g: Vec<f32>,
-    /// The Huber weight of each sample's residual `I − D − g C` (for the next diffuse).
-    weight: Vec<f32>,
     blur: BlurBuffers,
     /// Each view's blurred coverage (by view index), made in its first round.
     coverage: Vec<Option<SampleCoverage>>,
@@ -762,8 +760,9 @@ struct StepSeconds {
 }
 
 /// Samples per chunk of the view's sums of the loss and of `g`: fixed, so that they are added in the
-/// same order whatever the number of threads.
-const SHARE_CHUNK: usize = 1 << 14;
+/// same order whatever the number of threads, and those of the scatter ([`SAMPLE_CHUNK`]), so that a pass
+/// whose weights go straight into the sums for the next diffuse adds its loss as one that only scores.
+const SHARE_CHUNK: usize = SAMPLE_CHUNK;
 
 /// One pass of the alternation over every view at a diffuse (see `robust_separation`).
 struct Pass {
@@ -862,14 +861,17 @@ impl ResidualChunk<'_> {
     }
 }
 
-/// One round of `view` at `diffuse` into `buf` (`g` and the weights): the residual `I − D` is rendered once
-/// and gives `g`, the weights and the loss (the diffuse update then needs no rendering: it averages `I − g C`).
+/// One round of `view` at `diffuse` into `buf` (`g`), and its share of the objective: the residual `I − D` is
+/// rendered once and gives `g`, the Huber weights and the loss. With `sums` the weights go straight into the
+/// per-vertex sums for the next diffuse, which then needs no rendering: it averages `I − g C` (the weights are
+/// made in the scatter's chunks, not stored per sample and read back).
 fn view_round(
     (j, view): (usize, &ViewSamples),
     diffuse: &[[f32; 3]],
     chroma: [f64; 3],
     settings: &RobustSettings,
     buf: &mut RoundBuffers,
+    sums: Option<(&mut Vec<[f64; 4]>, &mut [[f32; 4]])>,
 ) -> ViewShare {
     let t0 = std::time::Instant::now();
     residuals_into(view, diffuse, chroma, &mut buf.residual, &mut buf.along);
@@ -898,32 +900,59 @@ fn view_round(
         };
     });
     let delta = settings.huber;
-    buf.weight.resize(view.len(), 0.0);
-    let shares: Vec<[f64; 2]> = buf
-        .weight
-        .par_chunks_mut(SHARE_CHUNK)
-        .zip(buf.residual.par_chunks(SHARE_CHUNK))
-        .zip(buf.g.par_chunks(SHARE_CHUNK))
-        .map(|((weight, residual), g)| {
-            let mut share = [0.0f64; 2];
-            for ((w, r), &gs) in weight.iter_mut().zip(residual).zip(g) {
-                let gs = f64::from(gs);
-                let e = [0, 1, 2].map(|k| f64::from(r[k]) - gs * chroma[k]);
-                let len = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
-                *w = huber_weight(len, delta) as f32;
-                share[0] += huber_loss(len, delta);
-                share[1] += gs;
-            }
-            share
-        })
-        .collect();
+    // Sample `s`'s Huber weight, added into `share` with its loss and its `g`.
+    let (residual, g) = (&buf.residual, &buf.g);
+    let weigh = |s: usize, share: &mut [f64; 2]| -> f64 {
+        let gs = f64::from(g[s]);
+        let r = residual[s];
+        let e = [0, 1, 2].map(|k| f64::from(r[k]) - gs * chroma[k]);
+        let len = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+        share[0] += huber_loss(len, delta);
+        share[1] += gs;
+        // The weight as the sums always took it: stored as f32.
+        f64::from(huber_weight(len, delta) as f32)
+    };
+    let mut shares: Vec<[f64; 2]> = Vec::new();
+    match sums {
+        Some((scratch, sums)) => {
+            scatter_to_vertices(
+                view,
+                scratch,
+                None,
+                sums,
+                |c, local, _| {
+                    let mut share = [0.0f64; 2];
+                    add_chunk_weighted(view, c, local, |s| {
+                        let w = weigh(s, &mut share);
+                        let i = view.rgb(s).map(f64::from);
+                        let gs = f64::from(g[s]);
+                        ([0, 1, 2].map(|k| i[k] - gs * chroma[k]), w)
+                    });
+                    share
+                },
+                |share| shares.push(share),
+            );
+            buf.seconds.sums += t2.elapsed().as_secs_f64();
+        }
+        None => {
+            shares = (0..view.len().div_ceil(SHARE_CHUNK))
+                .into_par_iter()
+                .map(|c| {
+                    let mut share = [0.0f64; 2];
+                    for s in c * SHARE_CHUNK..((c + 1) * SHARE_CHUNK).min(view.len()) {
+                        weigh(s, &mut share);
+                    }
+                    share
+                })
+                .collect();
+            buf.seconds.weights += t2.elapsed().as_secs_f64();
+        }
+    }
     let (loss, g_sum) = shares
         .iter()
         .fold((0.0, 0.0), |(l, g), s| (l + s[0], g + s[1]));
-    let t3 = std::time::Instant::now();
     buf.seconds.residual += (t1 - t0).as_secs_f64();
     buf.seconds.blur += (t2 - t1).as_secs_f64();
-    buf.seconds.weights += (t3 - t2).as_secs_f64();
     ViewShare { loss, g_sum }
 }
 
@@ -1025,22 +1054,10 @@ pub fn robust_separation(
             };
             let mut scratch = Vec::new();
             for (j, view) in problem.views.iter().enumerate() {
-                let share = view_round((j, view), diffuse, chroma, settings, &mut buf);
+                let sums = next.then_some((&mut scratch, &mut pass.sums[..]));
+                let share = view_round((j, view), diffuse, chroma, settings, &mut buf, sums);
                 pass.loss += share.loss;
                 pass.g_sum += share.g_sum;
-                if next {
-                    let t = std::time::Instant::now();
-                    let (g, weight) = (&buf.g, &buf.weight);
-                    add_view_to_vertices(view, &mut scratch, &mut pass.sums, |s| {
-                        let i = view.rgb(s).map(f64::from);
-                        let gs = f64::from(g[s]);
-                        (
-                            [0, 1, 2].map(|k| i[k] - gs * chroma[k]),
-                            f64::from(weight[s]),
-                        )
-                    });
-                    buf.seconds.sums += t.elapsed().as_secs_f64();
-                }
                 if keep_g {
                     pass.g.push(buf.g.clone());
                 }
