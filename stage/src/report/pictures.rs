@@ -106,9 +106,30 @@ pub fn thumbnail_from_image(img: &RgbImage, width: u32) -> RgbImage {
     )
 }
 
+/// Source rows and columns a thumbnail pixel reads at most: where it covers more (a 6000-pixel-wide view
+/// shrunk to [`THUMB_WIDTH`] covers 23 × 23), it reads this many spread evenly over its span, so a
+/// 24-Mpixel view's three thumbnails read 4 M pixels instead of 72 M (0.6 s of CPU a view at 12 × 6000×4000,
+/// BENCHMARKS.md). Eight per side still catches a highlight a few pixels wide; the page only shows them.
+const THUMB_TAPS: usize = 8;
+
+/// The source positions in `lo..hi` that a thumbnail pixel reads: all of them, or [`THUMB_TAPS`] at the
+/// centres of equal parts of the span.
+fn thumbnail_taps(lo: usize, hi: usize) -> impl Iterator<Item = usize> {
+    let n = hi - lo;
+    let taps = n.min(THUMB_TAPS);
+    (0..taps).map(move |k| {
+        if n <= THUMB_TAPS {
+            lo + k
+        } else {
+            lo + (2 * k + 1) * n / (2 * THUMB_TAPS)
+        }
+    })
+}
+
 /// The thumbnail of a `source_width × source_height` image whose pixel `p` (`row * width + column`) is
 /// `pixel(p)`: `width` pixels wide (aspect kept, at least one row), each the mean of the source pixels it
-/// covers (nearest pixel when enlarging).
+/// covers (nearest pixel when enlarging), or of [`THUMB_TAPS`] × [`THUMB_TAPS`] of them spread over its
+/// area where it covers more.
 pub fn thumbnail_from_pixels(
     source_width: u32,
     source_height: u32,
@@ -133,14 +154,16 @@ pub fn thumbnail_from_pixels(
                 let x0 = x * sw / w;
                 let x1 = ((x + 1) * sw / w).max(x0 + 1).min(sw);
                 let mut sum = [0.0f64; 3];
-                for yy in y0..y1 {
-                    for xx in x0..x1 {
+                let mut n = 0usize;
+                for yy in thumbnail_taps(y0, y1) {
+                    for xx in thumbnail_taps(x0, x1) {
                         for (s, v) in sum.iter_mut().zip(pixel(yy * sw + xx)) {
                             *s += v as f64;
                         }
+                        n += 1;
                     }
                 }
-                let n = ((y1 - y0) * (x1 - x0)) as f64;
+                let n = n as f64;
                 for (d, s) in row[3 * x..3 * x + 3].iter_mut().zip(sum) {
                     *d = (s / n) as f32;
                 }
@@ -395,6 +418,50 @@ mod tests {
         let up = thumbnail_from_image(&img, 8);
         assert_eq!((up.width, up.height), (8, 4));
         assert_eq!(up.get(1, 1), [1.0; 3]);
+    }
+
+    #[test]
+    fn a_large_image_is_shrunk_from_taps_spread_over_each_pixel() {
+        // 25 × 25 source pixels per thumbnail pixel: a linear ramp averages to its centre value from the
+        // eight taps a side as from all of them, a flat image stays flat, and a 4-pixel-wide stripe
+        // anywhere in a box is still seen.
+        let (w, h) = (25 * 16u32, 25 * 4u32);
+        let mut ramp = RgbImage::new(w, h);
+        for y in 0..h {
+            for x in 0..w {
+                ramp.set(x, y, [x as f32 / w as f32, y as f32 / h as f32, 0.5]);
+            }
+        }
+        let t = thumbnail_from_image(&ramp, 16);
+        assert_eq!((t.width, t.height), (16, 4));
+        for ty in 0..4 {
+            for tx in 0..16 {
+                let exact = [
+                    (25 * tx + 12) as f32 / w as f32,
+                    (25 * ty + 12) as f32 / h as f32,
+                ];
+                let got = t.get(tx, ty);
+                assert!(
+                    (got[0] - exact[0]).abs() < 0.2 / 16.0,
+                    "{got:?} against {exact:?}"
+                );
+                assert!(
+                    (got[1] - exact[1]).abs() < 0.2 / 4.0,
+                    "{got:?} against {exact:?}"
+                );
+                assert_eq!(got[2], 0.5);
+            }
+        }
+        for x0 in 0..22 {
+            let mut stripe = RgbImage::new(25, 25);
+            for y in 0..25 {
+                for x in x0..x0 + 4 {
+                    stripe.set(x, y, [1.0; 3]);
+                }
+            }
+            let t = thumbnail_from_image(&stripe, 1);
+            assert!(t.get(0, 0)[0] > 0.0, "a stripe at column {x0} is lost");
+        }
     }
 
     #[test]
