@@ -263,8 +263,10 @@ pub fn chroma_from_cross_view(problem: &Problem, fraction: f64) -> Option<[f64; 
             });
     }
     drop(acc);
+    // In parallel, in vertex order (rayon's collect keeps it): the selection and the sum below see the
+    // differences as a serial pass would give them.
     let mut diffs: Vec<[f64; 4]> = lo
-        .iter()
+        .par_iter()
         .zip(&hi)
         .filter(|(l, h)| lum(l).is_finite() && lum(h) > lum(l))
         .map(|(l, h)| {
@@ -966,20 +968,30 @@ pub fn chroma_from_residuals(
     g: &[Vec<f32>],
     fraction: f64,
 ) -> Option<[f64; 3]> {
-    let mut all: Vec<f32> = g.iter().flatten().copied().filter(|&x| x > 0.0).collect();
+    // The positive g of every sample, and then the samples at or above the threshold, found in parallel in
+    // sample order (rayon's collect keeps it): the residuals are summed in the order of a serial pass.
+    let mut all: Vec<f32> = g
+        .par_iter()
+        .flat_map_iter(|g| g.iter().copied().filter(|&x| x > 0.0))
+        .collect();
     if all.is_empty() {
         return None;
     }
     let keep = ((all.len() as f64 * fraction).ceil() as usize).clamp(1, all.len());
     let (_, &mut threshold, _) = all.select_nth_unstable_by(keep - 1, |a, b| b.total_cmp(a));
+    drop(all);
     let mut sum = [0.0f64; 3];
     for (view, g) in problem.views.iter().zip(g) {
-        for (s, &gs) in g.iter().enumerate() {
-            if gs >= threshold {
-                let dd = render3(view, s, diffuse);
-                for k in 0..3 {
-                    sum[k] += f64::from(view.rgb(s)[k]) - dd[k];
-                }
+        let specular: Vec<usize> = g
+            .par_iter()
+            .enumerate()
+            .filter(|&(_, &gs)| gs >= threshold)
+            .map(|(s, _)| s)
+            .collect();
+        for s in specular {
+            let dd = render3(view, s, diffuse);
+            for k in 0..3 {
+                sum[k] += f64::from(view.rgb(s)[k]) - dd[k];
             }
         }
     }
