@@ -436,31 +436,91 @@ pub fn read_image_stored(
     };
     let floats =
         |b: Vec<f32>, channels: usize| stored(StoredSamples::Linear(rgb_samples(b, channels)), &[]);
-    let info = |bit_depth: u8, channels: u8, encoding: Encoding| ImageInfo {
+    let color = decoded.color();
+    let unsupported = || Error::image(path, format!("unsupported pixel layout {color:?}"));
+    let (bit_depth, channels, encoding) = layout_of(color, encoding).ok_or_else(unsupported)?;
+    let image = match decoded {
+        DynamicImage::ImageLuma8(b) => codes8(b.into_raw(), 1),
+        DynamicImage::ImageLumaA8(b) => codes8(b.into_raw(), 2),
+        DynamicImage::ImageRgb8(b) => codes8(b.into_raw(), 3),
+        DynamicImage::ImageRgba8(b) => codes8(b.into_raw(), 4),
+        DynamicImage::ImageLuma16(b) => codes16(b.into_raw(), 1),
+        DynamicImage::ImageLumaA16(b) => codes16(b.into_raw(), 2),
+        DynamicImage::ImageRgb16(b) => codes16(b.into_raw(), 3),
+        DynamicImage::ImageRgba16(b) => codes16(b.into_raw(), 4),
+        DynamicImage::ImageRgb32F(b) => floats(b.into_raw(), 3),
+        DynamicImage::ImageRgba32F(b) => floats(b.into_raw(), 4),
+        _ => return Err(unsupported()),
+    };
+    let info = ImageInfo {
         format,
         bit_depth,
         channels,
         encoding,
     };
-    let (image, info) = match decoded {
-        DynamicImage::ImageLuma8(b) => (codes8(b.into_raw(), 1), info(8, 1, encoding)),
-        DynamicImage::ImageLumaA8(b) => (codes8(b.into_raw(), 2), info(8, 2, encoding)),
-        DynamicImage::ImageRgb8(b) => (codes8(b.into_raw(), 3), info(8, 3, encoding)),
-        DynamicImage::ImageRgba8(b) => (codes8(b.into_raw(), 4), info(8, 4, encoding)),
-        DynamicImage::ImageLuma16(b) => (codes16(b.into_raw(), 1), info(16, 1, encoding)),
-        DynamicImage::ImageLumaA16(b) => (codes16(b.into_raw(), 2), info(16, 2, encoding)),
-        DynamicImage::ImageRgb16(b) => (codes16(b.into_raw(), 3), info(16, 3, encoding)),
-        DynamicImage::ImageRgba16(b) => (codes16(b.into_raw(), 4), info(16, 4, encoding)),
-        DynamicImage::ImageRgb32F(b) => (floats(b.into_raw(), 3), info(32, 3, Encoding::Linear)),
-        DynamicImage::ImageRgba32F(b) => (floats(b.into_raw(), 4), info(32, 4, Encoding::Linear)),
-        other => {
-            return Err(Error::image(
-                path,
-                format!("unsupported pixel layout {:?}", other.color()),
-            ))
-        }
-    };
     Ok((image, info))
+}
+
+/// The bits per channel, channels and transfer [`read_image_stored`] reports for a decoded `color` layout
+/// (`None`: a layout hlr does not read). Float layouts are linear whatever `encoding` says.
+fn layout_of(color: image::ColorType, encoding: Encoding) -> Option<(u8, u8, Encoding)> {
+    use image::ColorType as C;
+    Some(match color {
+        C::L8 => (8, 1, encoding),
+        C::La8 => (8, 2, encoding),
+        C::Rgb8 => (8, 3, encoding),
+        C::Rgba8 => (8, 4, encoding),
+        C::L16 => (16, 1, encoding),
+        C::La16 => (16, 2, encoding),
+        C::Rgb16 => (16, 3, encoding),
+        C::Rgba16 => (16, 4, encoding),
+        C::Rgb32F => (32, 3, Encoding::Linear),
+        C::Rgba32F => (32, 4, Encoding::Linear),
+        _ => return None,
+    })
+}
+
+/// The width, height and [`ImageInfo`] of an image file from its header alone: what [`read_image_stored`]
+/// reports of it, without decoding a pixel. A run checks every view this way before it starts and decodes
+/// each image when it needs it, so that at full resolution the decoding (a quarter of a second a 24-Mpixel
+/// PNG, on one thread) overlaps the work on the view before instead of coming first on its own.
+pub fn read_image_header(
+    path: impl AsRef<Path>,
+    encoding: Encoding,
+) -> Result<(u32, u32, ImageInfo)> {
+    let path = path.as_ref();
+    let (file, is_exr) = open_and_sniff(path)?;
+    if is_exr {
+        drop(file);
+        let header = exr_header_from_file(path)?;
+        let size = header.layer_size;
+        check_pixel_count(path, size.width() as u64, size.height() as u64)?;
+        let (width, height) = dimensions_from_exr_size(path, size)?;
+        let (bit_depth, channels) = exr_layout(path, &header)?;
+        let info = ImageInfo {
+            format: FileFormat::Exr,
+            bit_depth,
+            channels,
+            encoding: Encoding::Linear,
+        };
+        return Ok((width, height, info));
+    }
+    use image::ImageDecoder;
+    let reader = image_reader(path, file)?;
+    let format = file_format(path, reader.format())?;
+    let decoder = reader.into_decoder().map_err(|e| image_error(path, e))?;
+    let (width, height) = decoder.dimensions();
+    check_pixel_count(path, u64::from(width), u64::from(height))?;
+    let color = decoder.color_type();
+    let (bit_depth, channels, encoding) = layout_of(color, encoding)
+        .ok_or_else(|| Error::image(path, format!("unsupported pixel layout {color:?}")))?;
+    let info = ImageInfo {
+        format,
+        bit_depth,
+        channels,
+        encoding,
+    };
+    Ok((width, height, info))
 }
 
 /// EXR pixels being collected, with the row length to place them.
@@ -543,13 +603,9 @@ where
 }
 
 /// Reads the first layer of an EXR file: `R`, `G`, `B` (and `A`, dropped) or a single `Y` channel.
-fn read_exr(path: &Path) -> Result<(RgbImage, ImageInfo)> {
-    use exr::prelude::traits::*;
-
-    let header = exr_header_from_file(path)?;
-    let size = header.layer_size;
-    check_pixel_count(path, size.width() as u64, size.height() as u64)?;
-    let (width, height) = dimensions_from_exr_size(path, size)?;
+/// An EXR layer's bits per sample (16 where every channel is half float, else 32) and channels as
+/// [`ImageInfo`] counts them: 3 or 4 (`R`, `G`, `B`, and `A`), else 1 or 2 (`Y`, and `A`).
+fn exr_layout(path: &Path, header: &exr::meta::header::Header) -> Result<(u8, u8)> {
     let channels = &header.channels.list;
     let has = |name: &str| channels.iter().any(|c| c.name.eq(name));
     let bit_depth = if channels
@@ -560,9 +616,30 @@ fn read_exr(path: &Path) -> Result<(RgbImage, ImageInfo)> {
     } else {
         32
     };
+    let alpha = u8::from(has("A"));
+    if has("R") && has("G") && has("B") {
+        Ok((bit_depth, 3 + alpha))
+    } else if has("Y") {
+        Ok((bit_depth, 1 + alpha))
+    } else {
+        let names: Vec<String> = channels.iter().map(|c| c.name.to_string()).collect();
+        Err(Error::image(
+            path,
+            format!("EXR has neither R, G, B nor Y channels (it has {names:?})"),
+        ))
+    }
+}
 
-    let (data, file_channels) = if has("R") && has("G") && has("B") {
-        let data = exr_samples_from_file(path, |none| {
+fn read_exr(path: &Path) -> Result<(RgbImage, ImageInfo)> {
+    use exr::prelude::traits::*;
+
+    let header = exr_header_from_file(path)?;
+    let size = header.layer_size;
+    check_pixel_count(path, size.width() as u64, size.height() as u64)?;
+    let (width, height) = dimensions_from_exr_size(path, size)?;
+    let (bit_depth, file_channels) = exr_layout(path, &header)?;
+    let data = if file_channels >= 3 {
+        exr_samples_from_file(path, |none| {
             none.required("R")
                 .required("G")
                 .required("B")
@@ -570,22 +647,14 @@ fn read_exr(path: &Path) -> Result<(RgbImage, ImageInfo)> {
                     exr_pixels_for,
                     |c: &mut ExrPixels, pos, (r, g, b): (f32, f32, f32)| c.set(pos, [r, g, b]),
                 )
-        })?;
-        (data, if has("A") { 4 } else { 3 })
-    } else if has("Y") {
-        let data = exr_samples_from_file(path, |none| {
+        })?
+    } else {
+        exr_samples_from_file(path, |none| {
             none.required("Y")
                 .collect_pixels(exr_pixels_for, |c: &mut ExrPixels, pos, (y,): (f32,)| {
                     c.set(pos, [y, y, y])
                 })
-        })?;
-        (data, if has("A") { 2 } else { 1 })
-    } else {
-        let names: Vec<String> = channels.iter().map(|c| c.name.to_string()).collect();
-        return Err(Error::image(
-            path,
-            format!("EXR has neither R, G, B nor Y channels (it has {names:?})"),
-        ));
+        })?
     };
     if data.len() != 3 * width as usize * height as usize {
         return Err(Error::image(
@@ -1073,6 +1142,13 @@ mod tests {
                 write_image(&path, &img, &ImageInfo { encoding, ..kind }).unwrap();
                 let (linear, info_a) = read_image(&path, encoding).unwrap();
                 let (stored, info_b) = read_image_stored(&path, encoding).unwrap();
+                // The header alone says what the decode does.
+                let (w, h, info_c) = read_image_header(&path, encoding).unwrap();
+                assert_eq!(
+                    (w, h, info_c),
+                    (stored.width, stored.height, info_b),
+                    "{path:?}"
+                );
                 assert_eq!(info_a, info_b);
                 assert_eq!((stored.width, stored.height), (23, 9));
                 assert_eq!(
@@ -1137,6 +1213,10 @@ mod tests {
         write_image(&path, &img, &info(FileFormat::Jpeg, 8, 3)).unwrap();
         let (back, got) = read_image(&path, Encoding::Srgb).unwrap();
         assert_eq!(got, info(FileFormat::Jpeg, 8, 3));
+        assert_eq!(
+            read_image_header(&path, Encoding::Srgb).unwrap(),
+            (32, 24, got)
+        );
         let rmse = (img
             .data
             .iter()

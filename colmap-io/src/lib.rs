@@ -29,8 +29,9 @@ pub use database::{
 };
 pub use error::{Error, Result};
 pub use image_file::{
-    check_dimensions, check_size, image_dimensions, read_image, read_image_stored, write_exr,
-    write_image, Encoding, FileFormat, ImageInfo, RgbImage, StoredImage,
+    check_dimensions, check_size, image_dimensions, read_image, read_image_header,
+    read_image_stored, write_exr, write_image, Encoding, FileFormat, ImageInfo, RgbImage,
+    StoredImage,
 };
 pub use mesh::{read_ply, write_ply, Mesh, MeshDefects};
 pub use pose::Rigid3;

@@ -64,6 +64,21 @@ impl ImageSlot {
         }
     }
 
+    /// A slot of a `width × height` image not read yet: the first [`get`](Self::get) reads it with `read`
+    /// (which must give that size, as after a [`release`](Self::release)).
+    pub fn unread(
+        width: u32,
+        height: u32,
+        read: impl Fn() -> Result<StoredImage, String> + Send + Sync + 'static,
+    ) -> Self {
+        ImageSlot {
+            width,
+            height,
+            held: Mutex::new(None),
+            reload: Box::new(read),
+        }
+    }
+
     /// Width in pixels.
     pub fn width(&self) -> u32 {
         self.width
@@ -84,7 +99,7 @@ impl ImageSlot {
         let image = (self.reload)()?;
         if (image.width, image.height) != (self.width, self.height) {
             return Err(format!(
-                "read again, the image is {}x{}; it was {}x{} when the run began",
+                "read, the image is {}x{}; it was {}x{} when the run began",
                 image.width, image.height, self.width, self.height
             ));
         }
@@ -226,6 +241,35 @@ mod tests {
         source.release();
         assert_eq!(source.hold().unwrap().view().rgb(5), first.rgb(5));
         assert_eq!(reads.load(Ordering::SeqCst), 2);
+    }
+
+    #[test]
+    fn an_unread_slot_reads_its_image_at_the_first_get_only() {
+        let reads = Arc::new(AtomicUsize::new(0));
+        let counter = Arc::clone(&reads);
+        let slot = ImageSlot::unread(4, 3, move || {
+            counter.fetch_add(1, Ordering::SeqCst);
+            StoredImage::from_codes8(4, 3, codes(4, 3, 5), Encoding::Srgb)
+                .ok_or_else(|| "size".to_string())
+        });
+        assert!(!slot.is_held());
+        assert_eq!((slot.width(), slot.height()), (4, 3));
+        assert_eq!(
+            reads.load(Ordering::SeqCst),
+            0,
+            "nothing is read before it is asked for"
+        );
+        let image = slot.get().unwrap();
+        assert_eq!(image.rgb(0), slot.get().unwrap().rgb(0));
+        assert!(slot.is_held());
+        assert_eq!(reads.load(Ordering::SeqCst), 1);
+        // A file whose pixels disagree with the size its header gave is an error.
+        let lying = ImageSlot::unread(5, 3, || {
+            StoredImage::from_codes8(4, 3, codes(4, 3, 5), Encoding::Srgb)
+                .ok_or_else(|| "size".to_string())
+        });
+        let err = lying.get().unwrap_err();
+        assert!(err.contains("4x3") && err.contains("5x3"), "{err}");
     }
 
     #[test]

@@ -12,8 +12,8 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use colmap_io::{
-    read_image_stored, read_ply, read_reconstruction, write_exr, write_image, write_ply, Encoding,
-    ImageInfo, Layout, Mesh, Reconstruction, RgbImage, StoredImage, Workspace,
+    read_image_header, read_image_stored, read_ply, read_reconstruction, write_exr, write_image,
+    write_ply, Encoding, ImageInfo, Layout, Mesh, Reconstruction, RgbImage, StoredImage, Workspace,
 };
 use hlr_solver::image_slot::ImageSlot;
 use hlr_solver::model::ReflectionModel;
@@ -101,7 +101,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     // stored codes, and decodes one view at a time where it needs floats).
     let linear: Vec<RgbImage> = if method.is_some() {
         views
-            .iter()
+            .par_iter()
             .map(|v| Ok(v.image.get().map_err(anyhow::Error::msg)?.linear()))
             .collect::<Result<_>>()?
     } else {
@@ -438,17 +438,19 @@ fn load_views(
                     ws.sparse_dir.display()
                 );
             }
-            let (image, info) = read_image_stored(&path, encoding)?;
-            let reread = path.clone();
-            let image = ImageSlot::new(image, move || {
-                read_image_stored(&reread, encoding)
-                    .map(|(image, _)| image)
-                    .map_err(|e| format!("reading the image again: {e}"))
-            });
+            // The header now, the pixels when the separation first needs them (each view's image is
+            // decoded while the view before it is worked on: BENCHMARKS.md).
+            let (width, height, info) = read_image_header(&path, encoding)?;
             let cam = rec
                 .camera(im.camera_id)
                 .with_context(|| format!("image {} refers to camera {}, which the model lacks", im.name, im.camera_id))?;
-            colmap_io::check_dimensions(&path, (image.width(), image.height()), cam.width, cam.height)?;
+            colmap_io::check_dimensions(&path, (width, height), cam.width, cam.height)?;
+            let reread = path.clone();
+            let image = ImageSlot::unread(width, height, move || {
+                read_image_stored(&reread, encoding)
+                    .map(|(image, _)| image)
+                    .map_err(|e| format!("reading the image: {e}"))
+            });
             bar.inc(1);
             Ok(LoadedView { image_index: i, image, info })
         })
