@@ -117,6 +117,16 @@ def test_missing_image(hlr, small_ws, tmp_path):
     refused(hlr, ws, tmp_path / "o", (victim.name, "does not exist"))
 
 
+def test_an_image_whose_pixels_cannot_be_decoded(hlr, small_ws, tmp_path):
+    # The header is whole (the size checks pass before the run starts), the pixel data is cut short: the
+    # image is decoded when its view is reached, and the run must still fail naming it, writing nothing.
+    ws = copy_ws(small_ws, tmp_path / "ws")
+    victim = sorted((ws / "images").iterdir())[3]
+    data = victim.read_bytes()
+    victim.write_bytes(data[: len(data) // 3])
+    refused(hlr, ws, tmp_path / "o", (victim.name,))
+
+
 def test_no_mesh_names_the_colmap_command(hlr, small_ws, tmp_path):
     ws = copy_ws(small_ws, tmp_path / "ws")
     (ws / "dense/meshed-poisson.ply").unlink()

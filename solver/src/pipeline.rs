@@ -1187,9 +1187,10 @@ fn problem_from_mesh(
     let mut sample_faces = keep_faces.then(|| Vec::with_capacity(input.views.len()));
     let (raster_vertices, raster_faces, levels) = coarse.unwrap_or((&vertices, faces, 0));
     let mut views = Vec::with_capacity(input.views.len());
-    // The next view's image, read (decoded on one thread, where its slot was let go: the fine sampling of a
-    // large capture) while this one is rasterized and sampled on the others: decoding is serial, and the
-    // sampling has serial parts, so each fills the other's idle core.
+    // The next view's image, read (decoded on one thread, where its slot holds none: `hlr run`'s slots read
+    // their file when first asked, and a large capture's were let go before its fine sampling) while this one
+    // is rasterized and sampled on the others: decoding is serial, and the sampling has serial parts, so each
+    // fills the other's idle core.
     let mut next: Option<Result<HeldImage<'_>, SolverError>> = None;
     for (j, view) in input.views.iter().enumerate() {
         let pose = view.cam_from_world;

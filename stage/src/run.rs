@@ -31,13 +31,14 @@ use crate::output::AtomicOutput;
 use crate::report::ViewThumbnail;
 use crate::single_image::{self, LightChroma};
 
-/// One input view, decoded.
+/// One input view: its header read, its pixels read when first needed.
 struct LoadedView {
     /// Index into the reconstruction's images.
     image_index: usize,
-    /// The image as the file stores it (8-bit codes take a quarter of linear floats' memory), in a slot the
-    /// separation lets go of once the view is sampled and reads again from the file for its outputs: at full
-    /// resolution the twelve images would otherwise stay resident through the longest phase.
+    /// The image as the file stores it (8-bit codes take a quarter of linear floats' memory), in a slot that
+    /// reads the file when the separation first asks for it, which the separation lets go of once the view is
+    /// sampled and which reads the file again for its outputs: at full resolution the twelve images would
+    /// otherwise stay resident through the longest phase.
     image: ImageSlot,
     /// How the file was stored, to write the output the same way.
     info: ImageInfo,
