@@ -436,9 +436,7 @@ pub fn read_image_stored(
     };
     let floats =
         |b: Vec<f32>, channels: usize| stored(StoredSamples::Linear(rgb_samples(b, channels)), &[]);
-    let color = decoded.color();
-    let unsupported = || Error::image(path, format!("unsupported pixel layout {color:?}"));
-    let (bit_depth, channels, encoding) = layout_of(color, encoding).ok_or_else(unsupported)?;
+    let (bit_depth, channels, encoding) = layout_of(path, decoded.color(), encoding)?;
     let image = match decoded {
         DynamicImage::ImageLuma8(b) => codes8(b.into_raw(), 1),
         DynamicImage::ImageLumaA8(b) => codes8(b.into_raw(), 2),
@@ -450,7 +448,12 @@ pub fn read_image_stored(
         DynamicImage::ImageRgba16(b) => codes16(b.into_raw(), 4),
         DynamicImage::ImageRgb32F(b) => floats(b.into_raw(), 3),
         DynamicImage::ImageRgba32F(b) => floats(b.into_raw(), 4),
-        _ => return Err(unsupported()),
+        other => {
+            return Err(Error::image(
+                path,
+                format!("unsupported pixel layout {:?}", other.color()),
+            ))
+        }
     };
     let info = ImageInfo {
         format,
@@ -462,10 +465,15 @@ pub fn read_image_stored(
 }
 
 /// The bits per channel, channels and transfer [`read_image_stored`] reports for a decoded `color` layout
-/// (`None`: a layout hlr does not read). Float layouts are linear whatever `encoding` says.
-fn layout_of(color: image::ColorType, encoding: Encoding) -> Option<(u8, u8, Encoding)> {
+/// of the file `path` (an error for a layout hlr does not read). Float layouts are linear whatever
+/// `encoding` says.
+fn layout_of(
+    path: &Path,
+    color: image::ColorType,
+    encoding: Encoding,
+) -> Result<(u8, u8, Encoding)> {
     use image::ColorType as C;
-    Some(match color {
+    Ok(match color {
         C::L8 => (8, 1, encoding),
         C::La8 => (8, 2, encoding),
         C::Rgb8 => (8, 3, encoding),
@@ -476,7 +484,12 @@ fn layout_of(color: image::ColorType, encoding: Encoding) -> Option<(u8, u8, Enc
         C::Rgba16 => (16, 4, encoding),
         C::Rgb32F => (32, 3, Encoding::Linear),
         C::Rgba32F => (32, 4, Encoding::Linear),
-        _ => return None,
+        _ => {
+            return Err(Error::image(
+                path,
+                format!("unsupported pixel layout {color:?}"),
+            ))
+        }
     })
 }
 
@@ -492,18 +505,7 @@ pub fn read_image_header(
     let (file, is_exr) = open_and_sniff(path)?;
     if is_exr {
         drop(file);
-        let header = exr_header_from_file(path)?;
-        let size = header.layer_size;
-        check_pixel_count(path, size.width() as u64, size.height() as u64)?;
-        let (width, height) = dimensions_from_exr_size(path, size)?;
-        let (bit_depth, channels) = exr_layout(path, &header)?;
-        let info = ImageInfo {
-            format: FileFormat::Exr,
-            bit_depth,
-            channels,
-            encoding: Encoding::Linear,
-        };
-        return Ok((width, height, info));
+        return exr_size_and_info(path);
     }
     use image::ImageDecoder;
     let reader = image_reader(path, file)?;
@@ -511,9 +513,7 @@ pub fn read_image_header(
     let decoder = reader.into_decoder().map_err(|e| image_error(path, e))?;
     let (width, height) = decoder.dimensions();
     check_pixel_count(path, u64::from(width), u64::from(height))?;
-    let color = decoder.color_type();
-    let (bit_depth, channels, encoding) = layout_of(color, encoding)
-        .ok_or_else(|| Error::image(path, format!("unsupported pixel layout {color:?}")))?;
+    let (bit_depth, channels, encoding) = layout_of(path, decoder.color_type(), encoding)?;
     let info = ImageInfo {
         format,
         bit_depth,
@@ -602,7 +602,6 @@ where
     Ok(image.layer_data.channel_data.pixels.data)
 }
 
-/// Reads the first layer of an EXR file: `R`, `G`, `B` (and `A`, dropped) or a single `Y` channel.
 /// An EXR layer's bits per sample (16 where every channel is half float, else 32) and channels as
 /// [`ImageInfo`] counts them: 3 or 4 (`R`, `G`, `B`, and `A`), else 1 or 2 (`Y`, and `A`).
 fn exr_layout(path: &Path, header: &exr::meta::header::Header) -> Result<(u8, u8)> {
@@ -630,15 +629,28 @@ fn exr_layout(path: &Path, header: &exr::meta::header::Header) -> Result<(u8, u8
     }
 }
 
-fn read_exr(path: &Path) -> Result<(RgbImage, ImageInfo)> {
-    use exr::prelude::traits::*;
-
+/// An EXR file's first layer's width and height, and the [`ImageInfo`] reading it gives, from its header.
+fn exr_size_and_info(path: &Path) -> Result<(u32, u32, ImageInfo)> {
     let header = exr_header_from_file(path)?;
     let size = header.layer_size;
     check_pixel_count(path, size.width() as u64, size.height() as u64)?;
     let (width, height) = dimensions_from_exr_size(path, size)?;
-    let (bit_depth, file_channels) = exr_layout(path, &header)?;
-    let data = if file_channels >= 3 {
+    let (bit_depth, channels) = exr_layout(path, &header)?;
+    let info = ImageInfo {
+        format: FileFormat::Exr,
+        bit_depth,
+        channels,
+        encoding: Encoding::Linear,
+    };
+    Ok((width, height, info))
+}
+
+/// Reads the first layer of an EXR file: `R`, `G`, `B` (and `A`, dropped) or a single `Y` channel.
+fn read_exr(path: &Path) -> Result<(RgbImage, ImageInfo)> {
+    use exr::prelude::traits::*;
+
+    let (width, height, info) = exr_size_and_info(path)?;
+    let data = if info.channels >= 3 {
         exr_samples_from_file(path, |none| {
             none.required("R")
                 .required("G")
@@ -668,12 +680,7 @@ fn read_exr(path: &Path) -> Result<(RgbImage, ImageInfo)> {
             height,
             data,
         },
-        ImageInfo {
-            format: FileFormat::Exr,
-            bit_depth,
-            channels: file_channels,
-            encoding: Encoding::Linear,
-        },
+        info,
     ))
 }
 
