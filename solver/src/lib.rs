@@ -31,8 +31,6 @@ pub mod moments;
 pub mod pipeline;
 /// Per-view rasterizer: visible triangle, perspective-correct barycentric weights and depth per pixel.
 pub mod raster;
-/// The robust variant's second cue of the specular: the intensity ratio under the multi-view light colour.
-pub mod ratio_cue;
 /// Deterministic parallel sums and the ordered per-vertex scatter of per-pixel contributions.
 pub mod reduce;
 /// The default variant's stage 2: L1 prior on the specular, diffuse at pixel resolution, alternating closed forms.
@@ -41,6 +39,8 @@ pub mod robust;
 pub mod samples;
 /// Real spherical harmonics of order 2: lighting radiance, Lambertian shading, sphere directions.
 pub mod sh;
+/// The specular cues of the robust variant (evidence, intensity ratio) and their fusion.
+pub mod specular;
 /// Midpoint subdivision of the mesh to about one vertex per pixel.
 pub mod subdivide;
 /// The mirror stage's moments summed over the views at one lighting: objective, `(a, k)` Hessian, chroma sums.

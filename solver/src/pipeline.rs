@@ -30,7 +30,6 @@ use crate::model::{
 };
 use crate::moments::Moments;
 use crate::raster::{raster_from_mesh, RasterOptions};
-use crate::ratio_cue::{fused_specular, ratio_specular_from_image};
 use crate::reduce::{add_chunk_weighted, scatter_to_vertices};
 use crate::robust::{
     chroma_from_cross_view, chroma_from_residuals, robust_separation, RobustResult, RobustSettings,
@@ -41,6 +40,8 @@ use crate::samples::{
     ViewImage, ViewSamples,
 };
 use crate::sh::{sh_basis, SH_COUNT};
+use crate::specular::evidence::{confidence_of, saturated_excess, EvidenceSettings, ViewEvidence};
+use crate::specular::fusion::view_specular;
 use crate::subdivide::{levels_for_pixels_per_vertex, raster_of_subdivided, subdivided};
 
 /// Most subdivision levels the robust variant uses (4 multiplies the vertices by 256).
@@ -172,6 +173,9 @@ pub struct Settings {
     pub diffuse_resolution: DiffuseResolution,
     /// The robust variant's settings (the L1 prior weight μ among them).
     pub robust: RobustSettings,
+    /// The robust variant's test of the evidence for each pixel's specular before it is removed
+    /// ([`crate::specular::evidence`]).
+    pub evidence: EvidenceSettings,
     /// The robust variant fits stage 1 on the pixels of a `stage1_grid`-pixel grid (one in `stage1_grid²`;
     /// 1: all). There stage 1 only gives the SH light (for the albedo and `lighting.json`), the stage-2
     /// diffuse and specular come from the robust stage on every pixel, so the subset changes no output
@@ -222,6 +226,7 @@ impl Default for Settings {
             variant: Variant::Robust,
             diffuse_resolution: DiffuseResolution::Auto,
             robust: RobustSettings::default(),
+            evidence: EvidenceSettings::default(),
             stage1_grid: 2,
             optimizer: Optimizer::Auto,
             fast: FastSettings::default(),
@@ -351,6 +356,9 @@ pub struct ViewSeparation {
     pub diffuse: Vec<f32>,
     /// Per pixel, whether the mesh covers it (usable or saturated): the pixels the separation decided.
     pub on_mesh: Vec<bool>,
+    /// Per pixel, the confidence that it holds a highlight (0-255; [`crate::specular::evidence`]); empty
+    /// where the evidence test did not run (the paper's variant, `--evidence off`).
+    pub confidence: Vec<u8>,
     /// Pixels that see the mesh.
     pub covered: usize,
     /// Pixels in Ω_j (covered, not saturated).
@@ -1013,17 +1021,31 @@ fn separation_from_robust(
         let next = input.views.get(j + 1);
         let ((made, ratio_s), next) = rayon::join(
             || {
-                let (view, g) = (&view, &g[..]);
-                let fused = (weight > 0.0)
-                    .then(|| fused_with_ratio_cue(j, view, image.view(), g, chroma, weight))
-                    .flatten();
+                let (g, evidence) = view_specular(
+                    &view,
+                    image.view(),
+                    &result.diffuse,
+                    &g,
+                    chroma,
+                    weight,
+                    &settings.evidence,
+                );
+                if let Some(e) = &evidence {
+                    tracing::debug!(
+                        view = view_in.name,
+                        gains = ?e.gains,
+                        noise = e.noise,
+                        "evidence"
+                    );
+                }
                 let ratio_s = t_view.elapsed().as_secs_f64() - read_s;
                 let made = view_output(
-                    view,
+                    &view,
                     image.view(),
                     &result.diffuse,
                     chroma,
-                    fused.as_deref().unwrap_or(g),
+                    &g,
+                    evidence.as_ref().map(|e| (e, settings.saturation)),
                 );
                 (made, ratio_s)
             },
@@ -1065,25 +1087,6 @@ fn separation_from_robust(
         views,
         stages,
     })
-}
-
-/// View `j`'s specular with the intensity-ratio cue fused in ([`crate::ratio_cue`]); `None`, with a warning,
-/// where the cue cannot be made (the output then keeps the cross-view `g`).
-fn fused_with_ratio_cue(
-    j: usize,
-    view: &ViewSamples,
-    image: ViewImage<'_>,
-    g: &[f32],
-    chroma: [f64; 3],
-    weight: f64,
-) -> Option<Vec<f32>> {
-    match ratio_specular_from_image(view, image, chroma) {
-        Ok(ratio) => Some(fused_specular(view, g, &ratio, weight)),
-        Err(e) => {
-            tracing::warn!(view = j, error = %e, "the intensity-ratio cue is skipped");
-            None
-        }
-    }
 }
 
 fn log_stage(report: &StageReport) {
@@ -1388,7 +1391,7 @@ fn outputs(
     let mut views = Vec::with_capacity(problem.views.len());
     for (j, ((view, view_in), g)) in problem.views.iter().zip(&input.views).zip(g).enumerate() {
         let image = held_image(j, view_in)?;
-        let made = view_output(view, image.view(), &diffuse, chroma, g);
+        let made = view_output(view, image.view(), &diffuse, chroma, g, None);
         views.push(made.counts());
         // The separation's own chromaticity (the result's `chroma`), as the specular image always took.
         if on_view(j, params.chroma, made).is_break() {
@@ -1409,12 +1412,18 @@ fn held_image<'a>(j: usize, view: &ViewInput<'a>) -> Result<HeldImage<'a>, Solve
 
 /// One view's images, written row by row in parallel (samples are in pixel order, so each row's samples
 /// are a contiguous range found by bisection).
+///
+/// With `evidence` (the view's [`ViewEvidence`] and the run's linear saturation level) the view's own diffuse
+/// is the gained one, `G ⊙ D`, and a saturated pixel gets it only as far as its unclipped channels show a
+/// highlight ([`saturated_excess`]): a yellow surface clipped in red and green is not a highlight. Without
+/// it (the paper's variant) a saturated pixel gets the rendered diffuse, as DESIGN.md says.
 fn view_output<T: Copy + Into<f64> + Sync>(
     view: &ViewSamples,
     image: ViewImage<'_>,
     diffuse: &[[T; 3]],
     chroma: [f64; 3],
     g: &[f32],
+    evidence: Option<(&ViewEvidence, f32)>,
 ) -> ViewSeparation {
     let width = view.width as usize;
     let pixels = width * view.height as usize;
@@ -1424,14 +1433,18 @@ fn view_output<T: Copy + Into<f64> + Sync>(
     let mut highlight_free = vec![0.0f32; 3 * pixels];
     let mut diffuse_image = vec![0.0f32; 3 * pixels];
     let mut on_mesh = vec![false; pixels];
+    let mut confidence = vec![0u8; pixels];
+    let gained = |d: [f64; 3]| evidence.map_or(d, |(e, _)| e.gained(d));
+    let to_code = |c: f32| (c.clamp(0.0, 1.0) * 255.0).round() as u8;
     if width > 0 {
         specular
             .par_chunks_mut(width)
             .zip(highlight_free.par_chunks_mut(3 * width))
             .zip(diffuse_image.par_chunks_mut(3 * width))
             .zip(on_mesh.par_chunks_mut(width))
+            .zip(confidence.par_chunks_mut(width))
             .enumerate()
-            .for_each(|(row, (((spec, free), diff), seen))| {
+            .for_each(|(row, ((((spec, free), diff), seen), conf))| {
                 let lo = (row * width) as u32;
                 let hi = lo + width as u32;
                 for (x, px) in free.chunks_exact_mut(3).enumerate() {
@@ -1443,10 +1456,13 @@ fn view_output<T: Copy + Into<f64> + Sync>(
                 };
                 for s in range(&view.pixel) {
                     let x = (view.pixel[s] - lo) as usize;
-                    let d = render3_at(view.vertex_ids(s), view.bary[s], diffuse);
+                    let d = gained(render3_at(view.vertex_ids(s), view.bary[s], diffuse));
                     let gs = g[s];
                     spec[x] = gs;
                     seen[x] = true;
+                    if let Some((e, _)) = evidence {
+                        conf[x] = to_code(e.confidence[s]);
+                    }
                     let obs = view.rgb(s);
                     for c in 0..3 {
                         let i = f64::from(obs[c]);
@@ -1457,14 +1473,28 @@ fn view_output<T: Copy + Into<f64> + Sync>(
                 let sat = &view.saturated;
                 for s in range(&sat.pixel) {
                     let x = (sat.pixel[s] - lo) as usize;
-                    let d = render3_at(sat.vertices[s], sat.bary[s], diffuse);
+                    let d = gained(render3_at(sat.vertices[s], sat.bary[s], diffuse));
                     seen[x] = true;
+                    // How much of the rendered diffuse replaces the input: all of it without the evidence
+                    // test, else as far as the unclipped channels show a highlight.
+                    let share = evidence.map_or(1.0, |(e, saturation)| {
+                        let obs = [0, 1, 2].map(|c| free[3 * x + c]);
+                        let excess = saturated_excess(obs, d, chroma, f64::from(saturation));
+                        let share = confidence_of(excess, e.noise);
+                        conf[x] = to_code(share);
+                        share
+                    });
                     for c in 0..3 {
-                        free[3 * x + c] = d[c].max(0.0) as f32;
+                        let rendered = d[c].max(0.0) as f32;
+                        let i = free[3 * x + c];
+                        free[3 * x + c] = i + share * (rendered - i);
                         diff[3 * x + c] = d[c] as f32;
                     }
                 }
             });
+    }
+    if evidence.is_none() {
+        confidence = Vec::new();
     }
     ViewSeparation {
         width: view.width,
@@ -1473,6 +1503,7 @@ fn view_output<T: Copy + Into<f64> + Sync>(
         highlight_free,
         diffuse: diffuse_image,
         on_mesh,
+        confidence,
         covered: view.covered,
         usable: view.len(),
         saturated: view.saturated.pixel.len(),
@@ -1972,6 +2003,7 @@ mod tests {
             highlight_free: Vec::new(),
             diffuse: Vec::new(),
             on_mesh: Vec::new(),
+            confidence: Vec::new(),
             covered: 0,
             usable: 0,
             saturated: 0,

@@ -80,7 +80,7 @@ pub struct RobustSettings {
     /// misregisters by a pixel or two are not, and would otherwise become specular.
     pub smoothing: f64,
     /// Weight `w` of the intensity-ratio cue in the output's specular, `g = (1 − w) g_cross + w g_ratio'`,
-    /// with `g_ratio'` the ratio cue capped at a few times `g_cross` ([`crate::ratio_cue`]; 0: the
+    /// with `g_ratio'` the ratio cue capped at a few times `g_cross` ([`crate::specular::ratio`]; 0: the
     /// cross-view cue alone).
     pub ratio_weight: f64,
 }
@@ -95,7 +95,7 @@ impl Default for RobustSettings {
             relaxation: DEFAULT_RELAXATION,
             huber: 0.03,
             smoothing: 1.5,
-            ratio_weight: crate::ratio_cue::DEFAULT_RATIO_WEIGHT,
+            ratio_weight: crate::specular::ratio::DEFAULT_RATIO_WEIGHT,
         }
     }
 }

@@ -264,8 +264,31 @@ pub struct RunArgs {
     /// light colour) in the output's specular, `g = (1 − w) g_cross-view + w g_ratio`. 0 keeps the
     /// cross-view cue alone. Before the mean the ratio cue is capped at 3 · g_cross-view + 0.05, so that
     /// it refines how much a highlight holds without calling texture specular; with the cap 0.8 is best.
-    #[arg(long, value_name = "W", default_value_t = hlr_solver::ratio_cue::DEFAULT_RATIO_WEIGHT)]
+    #[arg(long, value_name = "W", default_value_t = hlr_solver::specular::ratio::DEFAULT_RATIO_WEIGHT)]
     pub ratio_weight: f64,
+    /// Robust variant: test the evidence for every pixel's specular before removing it (per-view exposure
+    /// and white-balance gains, a misregistration-tolerant excess along the light's colour, a noise
+    /// threshold; `solver/src/specular/evidence.rs`). `off` removes the cues' specular as it is (the
+    /// behaviour before the test, which darkens matte real photographs).
+    #[arg(long, value_enum, default_value_t = Switch::On)]
+    pub evidence: Switch,
+    /// Robust variant, evidence test: multiple z of each view's robust residual spread below which an
+    /// excess along the light's colour is not a highlight.
+    #[arg(long, value_name = "Z", default_value_t = hlr_solver::specular::evidence::DEFAULT_NOISE_Z)]
+    pub evidence_z: f64,
+    /// Robust variant, evidence test: weight κ of the residual off the light's colour line against the
+    /// evidence (a highlight adds the light's colour; a misfit of the surface's own colour does not).
+    #[arg(long, value_name = "K", default_value_t = hlr_solver::specular::evidence::DEFAULT_OFF_LINE)]
+    pub evidence_off_line: f64,
+    /// Robust variant, evidence test: how far (pixels) the mesh may misregister texture; a pixel is a
+    /// highlight only if it is brighter than the diffuse of every pixel that near. `auto`: 0.3 % of the
+    /// image's larger side (2 px at 640 × 480).
+    #[arg(long, value_name = "PX", default_value = "auto", value_parser = parse_misregistration)]
+    pub misregistration_px: MisregistrationArg,
+    /// Robust variant, evidence test: the confidence of the pixels over the threshold spreads to their
+    /// neighbours within about this many misregistration radii (the tails of a lobe beside its core).
+    #[arg(long, value_name = "S", default_value_t = hlr_solver::specular::evidence::DEFAULT_SPREAD)]
+    pub evidence_spread: f64,
     /// Robust variant: rounds of the alternation (each pixel's `g`, then each vertex's diffuse) before the
     /// light's colour is estimated again from the residuals; the second pass, started from the first's
     /// diffuse, takes half as many (rounded up). Each round is one pass over every sample of every view:
@@ -424,6 +447,46 @@ fn parse_diffuse_resolution(s: &str) -> Result<DiffuseResolutionArg, String> {
         Ok(n) if n <= 4 => Ok(DiffuseResolutionArg::Levels(n)),
         Ok(n) => Err(format!("at most 4 subdivision levels, got {n}")),
         Err(_) => Err(format!("expected `auto` or a level count 0..=4, got `{s}`")),
+    }
+}
+
+/// A feature turned on or off (`--evidence on|off`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Switch {
+    /// On.
+    On,
+    /// Off.
+    Off,
+}
+
+/// `--misregistration-px`: `auto` or a radius in pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum MisregistrationArg {
+    /// A share of the image's larger side.
+    Auto,
+    /// This many pixels.
+    Px(f64),
+}
+
+impl MisregistrationArg {
+    /// The radius in pixels, `None` for `auto`.
+    pub fn px(self) -> Option<f64> {
+        match self {
+            MisregistrationArg::Auto => None,
+            MisregistrationArg::Px(px) => Some(px),
+        }
+    }
+}
+
+fn parse_misregistration(s: &str) -> Result<MisregistrationArg, String> {
+    if s.eq_ignore_ascii_case("auto") {
+        return Ok(MisregistrationArg::Auto);
+    }
+    match s.parse::<f64>() {
+        Ok(px) if px.is_finite() && (0.0..=1000.0).contains(&px) => Ok(MisregistrationArg::Px(px)),
+        _ => Err(format!(
+            "expected `auto` or a radius in pixels from 0 to 1000, got `{s}`"
+        )),
     }
 }
 

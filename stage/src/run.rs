@@ -491,6 +491,13 @@ fn settings_from_args(args: &RunArgs, encoding: Encoding, views: &[LoadedView]) 
             relaxation: args.robust_relaxation,
             ..Default::default()
         },
+        evidence: hlr_solver::specular::evidence::EvidenceSettings {
+            enabled: args.evidence == crate::cli::Switch::On,
+            noise_z: args.evidence_z,
+            off_line: args.evidence_off_line,
+            radius_px: args.misregistration_px.px(),
+            spread: args.evidence_spread,
+        },
         stage1_grid: args.stage1_grid,
         optimizer: match args.optimizer {
             crate::cli::OptimizerArg::Auto => hlr_solver::Optimizer::Auto,
@@ -538,8 +545,12 @@ fn write_view(
         specular,
         highlight_free,
         diffuse,
+        confidence,
         ..
     } = vs;
+    if !confidence.is_empty() {
+        write_confidence(out, name, w, h, &confidence)?;
+    }
     let assets = out.root().join(crate::report::REPORT_ASSETS);
     // The page's pictures cost only the page when they fail (it then makes them from the files).
     let thumbnail = |of: ViewThumbnail<'_>| {
@@ -597,6 +608,37 @@ fn write_view(
     );
     clean.and(spec_files)?;
     Ok(counts)
+}
+
+/// The grey 8-bit PNG of a view's per-pixel confidence that it holds a highlight (0-255, linear codes), at
+/// `hlr/confidence/<name>.png`: where it is 0 the output is the input.
+fn write_confidence(
+    out: &AtomicOutput,
+    name: &str,
+    w: u32,
+    h: u32,
+    confidence: &[u8],
+) -> Result<()> {
+    let grey = rgb_image(
+        w,
+        h,
+        confidence
+            .iter()
+            .flat_map(|&c| [f32::from(c) / 255.0; 3])
+            .collect(),
+    );
+    let info = ImageInfo {
+        format: colmap_io::FileFormat::Png,
+        bit_depth: 8,
+        channels: 1,
+        encoding: Encoding::Linear,
+    };
+    write_image(
+        out.file(&format!("hlr/confidence/{name}.png"))?,
+        &grey,
+        &info,
+    )?;
+    Ok(())
 }
 
 /// Writes the copied model and database (and the dense layout's stereo files) and `hlr/albedo.ply` into the
@@ -715,6 +757,7 @@ fn report_json(
             .to_lowercase(),
             "specular_prior": settings.robust.prior,
             "ratio_weight": settings.robust.ratio_weight,
+            "evidence": settings.evidence,
             "robust_rounds": settings.robust.iterations,
             "robust_relaxation": settings.robust.relaxation,
             "lambda_nn": settings.lambda_nn,

@@ -1,0 +1,463 @@
+//! Evidence before removal: a pixel is made darker only where the data show a highlight.
+//!
+//! The cross-view cue of [`crate::robust`] calls "specular" whatever a view holds above the least-specular
+//! diffuse that all views agree on. On real photographs three other things do that too (DESIGN.md, "Real
+//! photographs: what the stage must survive"): exposure and white balance that change from photograph to
+//! photograph, texture that a rough mesh misregisters by a few pixels, and noise (the least of ten noisy
+//! views is about 1.5 σ low). This module tests each sample's cross-view `g` against them, view by view,
+//! after the solve:
+//!
+//! 1. **Per-view gains.** One gain per view and channel, `G_j`, the median of `I / D` over the view's samples
+//!    (the diffuse `D` as the solve left it, highlights being a minority of a view's samples), as
+//!    stitching's gain compensation and texturing's exposure correction do, kept to one number a channel so
+//!    that it cannot swallow a highlight. The view's own diffuse is then `G_j ⊙ D`: a highlight remover must
+//!    not change a photograph's exposure.
+//! 2. **Misregistration.** A highlight is brighter, along the light's colour `C`, than the diffuse of every
+//!    pixel near it; texture shifted by the mesh is not brighter than the diffuse a pixel or two away. The
+//!    excess is taken over the brightest gained diffuse within `radius` pixels (a separable running
+//!    maximum), `a = ⟨I, C⟩ − max_{y ∈ N(x)} ⟨G ⊙ D(y), C⟩`.
+//! 3. **The dichromatic line.** A highlight adds light of the light's colour, so the residual
+//!    `r = I − G ⊙ D` lies along `C`. What lies off it (`‖P r‖`, `P` the projection orthogonal to `C`) is
+//!    a misfit of the diffuse's own colour and counts against the evidence: `e = a − κ ‖P r‖`.
+//! 4. **Noise.** `τ`, a multiple of the noise of the residual measured off the light's colour line (its
+//!    median length over the view, where highlights add nothing), is the least excess that counts; the
+//!    confidence rises from 0 at `e = τ` to 1 at `e = 2τ`, and spreads to the samples beside those over
+//!    it (a lobe's tails lie beside its core; isolated noise has no neighbours).
+//!
+//! The removed specular is then `min(g, e⁺) · confidence`: at most what the evidence shows, and nothing where
+//! it is weak, so the output is the input there. A surface whose colour is the light's own has no colour cue
+//! at all; there only the cross-view excess counts (the ratio cue is not trusted there, see
+//! [`chroma_trust`]).
+
+use rayon::prelude::*;
+
+use crate::model::render3_at;
+use crate::robust::blurred_over_samples;
+use crate::samples::ViewSamples;
+
+/// The default multiple of the view's robust residual spread below which an excess is not evidence.
+pub const DEFAULT_NOISE_Z: f64 = 3.0;
+/// The default weight `κ` of the residual off the light's colour line against the evidence.
+pub const DEFAULT_OFF_LINE: f64 = 1.0;
+/// The default misregistration radius, as a share of the image's larger side (2 px at 640 × 480).
+pub const DEFAULT_RADIUS_SHARE: f64 = 0.003;
+/// The default spread of the confidence, as a multiple of the misregistration radius.
+pub const DEFAULT_SPREAD: f64 = 1.0;
+/// Most samples the gains and the spread are estimated from (every k-th sample of the view).
+const ESTIMATE_SAMPLES: usize = 1 << 17;
+/// Gains are kept within `[1 / GAIN_BOUND, GAIN_BOUND]`.
+const GAIN_BOUND: f64 = 4.0;
+/// Diffuse values below this (linear) tell nothing about a gain.
+const GAIN_MIN_DIFFUSE: f32 = 0.02;
+/// Observed values above this (linear) may be clipped and tell nothing about a gain.
+const GAIN_MAX_OBSERVED: f32 = 0.9;
+/// The least noise floor (linear, along `C`): a 1/255 step of an 8-bit sRGB code at mid-grey.
+const MIN_NOISE: f32 = 0.003;
+
+/// How the evidence test runs ([`crate::pipeline::Settings::evidence`]).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct EvidenceSettings {
+    /// Whether the test runs at all (off: the cues' `g` is removed as it is, the behaviour before it).
+    pub enabled: bool,
+    /// The noise multiple `z` of the threshold `τ = z σ`.
+    pub noise_z: f64,
+    /// The weight `κ` of the residual off the light's colour line.
+    pub off_line: f64,
+    /// The misregistration radius in pixels; `None`: [`DEFAULT_RADIUS_SHARE`] of the larger side.
+    pub radius_px: Option<f64>,
+    /// The blur (standard deviation, as a multiple of the radius) that spreads the confidence of the samples
+    /// over the threshold to their neighbours (0: none).
+    pub spread: f64,
+}
+
+impl Default for EvidenceSettings {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            noise_z: DEFAULT_NOISE_Z,
+            off_line: DEFAULT_OFF_LINE,
+            radius_px: None,
+            spread: DEFAULT_SPREAD,
+        }
+    }
+}
+
+impl EvidenceSettings {
+    /// The radius in whole pixels for an image of `width × height` (at least 1).
+    ///
+    /// ```
+    /// use hlr_solver::specular::evidence::EvidenceSettings;
+    /// assert_eq!(EvidenceSettings::default().radius_for(640, 480), 2);
+    /// assert_eq!(EvidenceSettings { radius_px: Some(0.2), ..Default::default() }.radius_for(640, 480), 1);
+    /// ```
+    pub fn radius_for(&self, width: u32, height: u32) -> usize {
+        let r = self
+            .radius_px
+            .unwrap_or(DEFAULT_RADIUS_SHARE * f64::from(width.max(height)));
+        r.round().max(1.0) as usize
+    }
+
+    /// The standard deviation in pixels of the confidence's spread for an image of `width × height`.
+    pub fn spread_px(&self, width: u32, height: u32) -> f64 {
+        self.spread * self.radius_for(width, height) as f64
+    }
+}
+
+/// What the test found in one view.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewEvidence {
+    /// The view's gain per channel: its own diffuse is `gains ⊙ D`.
+    pub gains: [f32; 3],
+    /// The threshold `τ` (linear, along the unit `C`).
+    pub noise: f32,
+    /// The evidence `e` of each sample (linear, along the unit `C`; may be negative).
+    pub excess: Vec<f32>,
+    /// The confidence of each sample that it holds a highlight, in `[0, 1]`.
+    pub confidence: Vec<f32>,
+}
+
+impl ViewEvidence {
+    /// The cross-view `g` of each sample limited by the evidence: `min(g, e⁺) · confidence`.
+    pub fn gated(&self, g: &[f32]) -> Vec<f32> {
+        g.par_iter()
+            .zip(&self.excess)
+            .zip(&self.confidence)
+            .map(|((&g, &e), &c)| g.min(e.max(0.0)) * c)
+            .collect()
+    }
+
+    /// The view's own diffuse of a diffuse value `d`: `gains ⊙ d`.
+    pub fn gained(&self, d: [f64; 3]) -> [f64; 3] {
+        [0, 1, 2].map(|c| d[c] * f64::from(self.gains[c]))
+    }
+}
+
+/// The confidence of an excess `e` against the threshold `tau`: 0 up to `τ`, 1 from `2τ`, linear between.
+///
+/// ```
+/// use hlr_solver::specular::evidence::confidence_of;
+/// assert_eq!(confidence_of(0.01, 0.02), 0.0);
+/// assert_eq!(confidence_of(0.03, 0.02), 0.5);
+/// assert_eq!(confidence_of(0.5, 0.02), 1.0);
+/// ```
+pub fn confidence_of(e: f32, tau: f32) -> f32 {
+    ((e - tau) / tau.max(f32::MIN_POSITIVE)).clamp(0.0, 1.0)
+}
+
+/// The median of `values` (reordered); `None` when empty.
+fn median(values: &mut [f32]) -> Option<f32> {
+    if values.is_empty() {
+        return None;
+    }
+    let mid = values.len() / 2;
+    let (_, m, _) = values.select_nth_unstable_by(mid, f32::total_cmp);
+    Some(*m)
+}
+
+/// The stride that keeps at most [`ESTIMATE_SAMPLES`] of `n` samples.
+fn estimate_stride(n: usize) -> usize {
+    n.div_ceil(ESTIMATE_SAMPLES).max(1)
+}
+
+/// The view's gain per channel: the median over its samples of `I / D`, where `D` is neither too dark to
+/// say anything nor `I` near clipping; 1 where no sample qualifies. Kept within a factor [`GAIN_BOUND`].
+pub fn view_gains(view: &ViewSamples, diffuse: &[[f32; 3]]) -> [f32; 3] {
+    let stride = estimate_stride(view.len());
+    let mut ratios: [Vec<f32>; 3] = Default::default();
+    for s in (0..view.len()).step_by(stride) {
+        let d = render3_at(view.vertex_ids(s), view.bary[s], diffuse);
+        let i = view.rgb(s);
+        for c in 0..3 {
+            let dc = d[c] as f32;
+            if dc > GAIN_MIN_DIFFUSE && i[c] < GAIN_MAX_OBSERVED && i[c].is_finite() {
+                ratios[c].push(i[c] / dc);
+            }
+        }
+    }
+    ratios.map(|mut r| {
+        median(&mut r)
+            .map(|m| f64::from(m).clamp(1.0 / GAIN_BOUND, GAIN_BOUND) as f32)
+            .unwrap_or(1.0)
+    })
+}
+
+/// The running maximum of `src` over windows of `2 radius + 1` (clipped at the ends), into `dst`.
+///
+/// van Herk / Gil-Werman: prefix and suffix maxima over blocks of the window's length, so the cost is three
+/// comparisons a value whatever the radius.
+pub fn running_max(src: &[f32], radius: usize, dst: &mut [f32]) {
+    let n = src.len();
+    if n == 0 {
+        return;
+    }
+    let k = 2 * radius + 1;
+    let mut prefix = vec![f32::NEG_INFINITY; n];
+    let mut suffix = vec![f32::NEG_INFINITY; n];
+    for start in (0..n).step_by(k) {
+        let end = (start + k).min(n);
+        let mut m = f32::NEG_INFINITY;
+        for i in start..end {
+            m = m.max(src[i]);
+            prefix[i] = m;
+        }
+        m = f32::NEG_INFINITY;
+        for i in (start..end).rev() {
+            m = m.max(src[i]);
+            suffix[i] = m;
+        }
+    }
+    for (i, out) in dst.iter_mut().enumerate().take(n) {
+        let lo = i.saturating_sub(radius);
+        let hi = (i + radius).min(n - 1);
+        // The window [lo, hi] spans at most two blocks: the suffix of lo's and the prefix of hi's.
+        *out = if lo / k == hi / k {
+            src[lo..=hi]
+                .iter()
+                .copied()
+                .fold(f32::NEG_INFINITY, f32::max)
+        } else {
+            suffix[lo].max(prefix[hi])
+        };
+    }
+}
+
+/// The maximum of a row-major `width`-wide image over `(2r + 1)²` squares, in place (rows, then columns).
+fn square_max(image: &mut [f32], width: usize, radius: usize) {
+    if width == 0 || image.is_empty() {
+        return;
+    }
+    let height = image.len() / width;
+    image.par_chunks_mut(width).for_each(|row| {
+        let src = row.to_vec();
+        running_max(&src, radius, row);
+    });
+    // Columns in strips of 64, transposed into a contiguous buffer each.
+    const STRIP: usize = 64;
+    let columns: Vec<(usize, Vec<f32>)> = (0..width.div_ceil(STRIP))
+        .into_par_iter()
+        .map(|b| {
+            let x0 = b * STRIP;
+            let w = STRIP.min(width - x0);
+            let mut out = vec![0.0; w * height];
+            let mut col = vec![0.0; height];
+            let mut res = vec![0.0; height];
+            for dx in 0..w {
+                for (y, v) in col.iter_mut().enumerate() {
+                    *v = image[y * width + x0 + dx];
+                }
+                running_max(&col, radius, &mut res);
+                out[dx * height..(dx + 1) * height].copy_from_slice(&res);
+            }
+            (x0, out)
+        })
+        .collect();
+    for (x0, out) in columns {
+        let w = out.len() / height.max(1);
+        for dx in 0..w {
+            for y in 0..height {
+                image[y * width + x0 + dx] = out[dx * height + y];
+            }
+        }
+    }
+}
+
+/// Blurred seed confidence at or above which a sample near a seed has its full confidence.
+const SPREAD_FULL: f32 = 0.1;
+
+/// The seeds' confidence spread to the samples within a few `sigma` pixels of them: a lobe's tails hold
+/// less than the threshold but lie beside its core, where isolated noise has no neighbours.
+/// `max(seed, min(1, blur(seed) / SPREAD_FULL))`.
+fn spread_confidence(view: &ViewSamples, seeds: Vec<f32>, sigma: f64) -> Vec<f32> {
+    if sigma <= 0.0 {
+        return seeds;
+    }
+    let near = blurred_over_samples(view, seeds.clone(), sigma);
+    seeds
+        .into_par_iter()
+        .zip(near)
+        .map(|(s, n)| s.max((n / SPREAD_FULL).min(1.0)))
+        .collect()
+}
+
+/// The samples' bounding box `(x0, y0, x1, y1)`, exclusive ends; `None` without samples.
+fn sample_box(view: &ViewSamples) -> Option<(usize, usize, usize, usize)> {
+    let width = view.width as usize;
+    let first = *view.pixel.first()? as usize;
+    let last = *view.pixel.last()? as usize;
+    let (mut x0, mut x1) = (usize::MAX, 0);
+    for &p in &view.pixel {
+        let x = p as usize % width;
+        x0 = x0.min(x);
+        x1 = x1.max(x + 1);
+    }
+    Some((x0, first / width, x1, last / width + 1))
+}
+
+/// The evidence of every sample of `view` for the cross-view specular, given the solve's `diffuse` per
+/// vertex and the unit light colour `chroma` (module doc).
+pub fn evidence_from_view(
+    view: &ViewSamples,
+    diffuse: &[[f32; 3]],
+    chroma: [f64; 3],
+    settings: &EvidenceSettings,
+) -> ViewEvidence {
+    let gains = view_gains(view, diffuse);
+    let n = view.len();
+    let c = chroma.map(|x| x as f32);
+    let dot = |a: [f32; 3]| a[0] * c[0] + a[1] * c[1] + a[2] * c[2];
+    // The gained diffuse along C at every sample, and the residual's parts along and off C.
+    let parts: Vec<(f32, f32, f32)> = (0..n)
+        .into_par_iter()
+        .with_min_len(4096)
+        .map(|s| {
+            let d = render3_at(view.vertex_ids(s), view.bary[s], diffuse);
+            let dg = [0, 1, 2].map(|k| d[k] as f32 * gains[k]);
+            let i = view.rgb(s);
+            let r = [i[0] - dg[0], i[1] - dg[1], i[2] - dg[2]];
+            let along = dot(r);
+            let off = [0, 1, 2].map(|k| r[k] - along * c[k]);
+            let off = (off[0] * off[0] + off[1] * off[1] + off[2] * off[2]).sqrt();
+            (dot(dg), along, off)
+        })
+        .collect();
+    // The threshold: z times the noise of one axis of the residual, measured off the light's colour line,
+    // where no highlight is (the residual along C holds the highlights themselves: on a face whose sheen
+    // covers half the frame its spread is mostly signal). The length of two axes' Gaussian noise of σ
+    // has its median at σ √(2 ln 2).
+    let stride = estimate_stride(n);
+    let mut off: Vec<f32> = parts.iter().step_by(stride).map(|p| p.2).collect();
+    let sigma = median(&mut off).unwrap_or(0.0) / (2.0 * std::f32::consts::LN_2).sqrt();
+    let noise = (settings.noise_z as f32 * sigma).max(MIN_NOISE);
+    // The brightest gained diffuse near each sample: a running maximum over the samples' bounding box.
+    let radius = settings.radius_for(view.width, view.height);
+    let width = view.width as usize;
+    let mut excess = vec![0.0f32; n];
+    if let Some((x0, y0, x1, y1)) = sample_box(view) {
+        let bw = x1 - x0;
+        let mut map = vec![f32::NEG_INFINITY; bw * (y1 - y0)];
+        let local = |p: u32| {
+            let p = p as usize;
+            (p / width - y0) * bw + (p % width - x0)
+        };
+        for (s, part) in parts.iter().enumerate() {
+            map[local(view.pixel[s])] = part.0;
+        }
+        square_max(&mut map, bw, radius);
+        let kappa = settings.off_line as f32;
+        excess
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(4096)
+            .for_each(|(s, e)| {
+                let (_, along, off) = parts[s];
+                let brightest = map[local(view.pixel[s])];
+                let i_along = dot(view.rgb(s));
+                // The pixel's own diffuse is in the window: the excess is at most the residual along C.
+                let a = (i_along - brightest).min(along);
+                *e = a - kappa * off;
+            });
+    }
+    let seeds: Vec<f32> = excess
+        .par_iter()
+        .map(|&e| confidence_of(e, noise))
+        .collect();
+    let confidence = spread_confidence(view, seeds, settings.spread_px(view.width, view.height));
+    ViewEvidence {
+        gains,
+        noise,
+        excess,
+        confidence,
+    }
+}
+
+/// How far the ratio cue may be trusted at a diffuse colour `d` under the unit light colour `chroma`: 0 where
+/// the surface's colour is the light's own (within 3°: the intensity ratio then calls the whole pixel
+/// specular, as its specular tends to the maximum channel when max − min goes to 0), 1 from 10° on.
+///
+/// ```
+/// use hlr_solver::specular::evidence::chroma_trust;
+/// let white = [1.0 / 3f64.sqrt(); 3];
+/// assert_eq!(chroma_trust([0.5, 0.5, 0.5], white), 0.0);
+/// assert_eq!(chroma_trust([0.6, 0.3, 0.2], white), 1.0);
+/// ```
+pub fn chroma_trust(d: [f64; 3], chroma: [f64; 3]) -> f32 {
+    let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    if norm <= 1e-9 {
+        return 0.0;
+    }
+    let cos = ((d[0] * chroma[0] + d[1] * chroma[1] + d[2] * chroma[2]) / norm).clamp(-1.0, 1.0);
+    let deg = cos.acos().to_degrees();
+    ((deg - 3.0) / 7.0).clamp(0.0, 1.0) as f32
+}
+
+/// The lower bound of the specular at a saturated pixel: a highlight adds `g C` to every channel, so a
+/// channel below `saturation` gives `g` exactly and a clipped one only a lower bound, `(sat − D) / C`. The
+/// least of what the unclipped channels give, or where all are clipped the least of the bounds.
+///
+/// ```
+/// use hlr_solver::specular::evidence::saturated_excess;
+/// let white = [1.0 / 3f64.sqrt(); 3];
+/// // A yellow surface clipped in red and green, its blue as the diffuse says: no highlight.
+/// assert!(saturated_excess([1.0, 1.0, 0.1], [0.9, 0.85, 0.1], white, 0.96) < 0.01);
+/// // A highlight clipped white on dark skin.
+/// assert!(saturated_excess([1.0, 1.0, 1.0], [0.3, 0.15, 0.1], white, 0.96) > 1.0);
+/// ```
+pub fn saturated_excess(i: [f32; 3], d: [f64; 3], chroma: [f64; 3], saturation: f64) -> f32 {
+    let per = |c: usize, value: f64| (value - d[c]) / chroma[c].max(1e-3);
+    let unclipped = (0..3)
+        .filter(|&c| f64::from(i[c]) < saturation)
+        .map(|c| per(c, f64::from(i[c])))
+        .fold(f64::INFINITY, f64::min);
+    let g = if unclipped.is_finite() {
+        unclipped
+    } else {
+        (0..3)
+            .map(|c| per(c, saturation))
+            .fold(f64::INFINITY, f64::min)
+    };
+    g as f32
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn running_max_is_the_window_maximum(
+            values in proptest::collection::vec(-10.0f32..10.0, 1..80),
+            radius in 0usize..9,
+        ) {
+            let mut out = vec![0.0; values.len()];
+            running_max(&values, radius, &mut out);
+            for i in 0..values.len() {
+                let lo = i.saturating_sub(radius);
+                let hi = (i + radius).min(values.len() - 1);
+                let want = values[lo..=hi].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                prop_assert_eq!(out[i], want);
+            }
+        }
+    }
+
+    #[test]
+    fn square_max_spreads_a_peak_over_its_square() {
+        let (w, h) = (9, 7);
+        let mut img = vec![0.0f32; w * h];
+        img[3 * w + 4] = 1.0;
+        square_max(&mut img, w, 2);
+        for y in 0..h {
+            for x in 0..w {
+                let inside = (2..=6).contains(&x) && (1..=5).contains(&y);
+                assert_eq!(img[y * w + x], f32::from(u8::from(inside)), "({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn the_median_of_an_odd_set_is_its_middle() {
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&mut []), None);
+    }
+}
