@@ -95,6 +95,40 @@ pub struct SynthArgs {
     /// The COLMAP version whose files to write.
     #[arg(long, value_enum, default_value_t = SynthFormat::Colmap38)]
     pub format: SynthFormat,
+    /// Number of lights (1-3: a key softbox, a fill, a top light), besides the SH environment; default:
+    /// 1-3 drawn from the seed.
+    #[arg(long, value_name = "N")]
+    pub lights: Option<usize>,
+    /// Per-view exposure jitter, the standard deviation in stops (log2 of a gain drawn per view, the
+    /// capture's geometric mean kept at 1): auto-exposure between photographs. 0 (default): none.
+    #[arg(long, value_name = "STOPS", default_value_t = 0.0)]
+    pub exposure_jitter: f64,
+    /// Per-view white-balance jitter, the standard deviation of the natural log of a gain drawn per view
+    /// and channel (each channel's geometric mean over the views kept at 1): auto white balance.
+    /// 0 (default): none.
+    #[arg(long, value_name = "SD", default_value_t = 0.0)]
+    pub wb_jitter: f64,
+    /// Misregister the workspace's mesh by this many pixels: every rough-mesh vertex moved by P pixels'
+    /// worth (at the head's distance) along a slowly varying direction, so its image in a view is off by
+    /// up to P px. 0 (default): the rough mesh as it is.
+    #[arg(long, value_name = "PX", default_value_t = 0.0)]
+    pub mesh_shift_px: f64,
+    /// Matte achromatic objects in the frame (0-6, in order: a white collar under the chin, a grey sphere,
+    /// a white box, a grey panel behind the head, a white cylinder, a white sphere), Lambertian without
+    /// specular, in the true and the rough mesh. 0 (default): the head alone.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub matte_props: usize,
+    /// Multiplier of the skin's specular strength everywhere: 0 makes a fully matte capture.
+    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    pub specular_scale: f64,
+    /// The skin's GGX roughness α as a range LO,HI (e.g. 0.3,0.5: the broad sheen of measured skin over
+    /// the whole face): the regional map (smooth T-zone, rough cheeks) rescaled into it. Default: the
+    /// regional map itself (T-zone 0.11, cheeks 0.40).
+    #[arg(long, value_name = "LO,HI")]
+    pub roughness: Option<String>,
+    /// The skin's Fresnel reflectance at normal incidence (Schlick), 0.028 for n ≈ 1.4.
+    #[arg(long, value_name = "F0", default_value_t = crate::synth::skin::SKIN_F0)]
+    pub f0: f64,
     /// Replace an existing output folder.
     #[arg(long)]
     pub overwrite: bool,

@@ -14,6 +14,10 @@
 //!   backdrop counts as diffuse. Their sum is the noiseless render; the input is that sum plus noise
 //!   (`render::add_sensor_noise`, seeded per view), encoded to 8-bit sRGB (clipping the brightest
 //!   highlights, as a real camera does).
+//! - The camera's gain of the view (exposure and white balance, `SceneRef::gains`) multiplies the radiance
+//!   before the noise, and the ground truth with it: the truth a view is scored against is its own diffuse
+//!   as photographed, since a highlight remover should not change the exposure.
+//! - Matte props (`SceneRef::face_prop`) are shaded Lambertian without specular.
 //! - Everything is a pure function of the seed and the view: rows are shaded in parallel, and the noise
 //!   runs sequentially over the image, so the bytes do not depend on the thread count.
 
@@ -26,7 +30,8 @@ use super::capture::CaptureView;
 use super::head::TriMesh;
 use super::lighting::Lighting;
 use super::noise::{fbm, FBM3_RMS};
-use super::render::{add_sensor_noise, shade_skin};
+use super::props::MatteProp;
+use super::render::{add_sensor_noise, shade_matte, shade_skin};
 use super::rng::derive_seed;
 use super::skin::Skin;
 use super::vec3::{add, cross, dot, from_f32, normalize_or, scale, sub};
@@ -60,6 +65,13 @@ pub struct SceneRef<'a> {
     /// The sensor noise's standard deviation relative to a native pixel's ([`READ_NOISE_SIGMA`],
     /// [`SHOT_NOISE_GAIN`]): `1/F` for a capture resized `F` times down, which averages `F²` pixels.
     pub noise_scale: f64,
+    /// Per view, the camera's RGB gain (exposure times white balance) on the radiance before the noise;
+    /// empty: 1 for every view.
+    pub gains: &'a [[f64; 3]],
+    /// Per face of `mesh`, 0 for skin or `k + 1` for `props[k]`; empty: all skin.
+    pub face_prop: &'a [u8],
+    /// The matte props `face_prop` points to.
+    pub props: &'a [MatteProp],
 }
 
 /// One rendered view, linear RGB interleaved, row-major, top row first.
@@ -75,6 +87,10 @@ pub struct ViewRender {
     pub input: Vec<f32>,
     /// The input's 8-bit sRGB codes, as the PNG holds them.
     pub input8: Vec<u8>,
+    /// A perfect removal that keeps the camera's noise, linear: the input before encoding minus the true
+    /// specular, and the true diffuse where the input is saturated (its clipped value holds nothing to
+    /// subtract from).
+    pub perfect: Vec<f32>,
 }
 
 impl ViewRender {
@@ -191,6 +207,7 @@ pub fn render_view(
     let mesh = scene.mesh;
     let r = &view.rotation;
     let backdrop_seed = derive_seed(scene.seed, 0x4241_434B ^ index as u64);
+    let gain = scene.gains.get(index).copied().unwrap_or([1.0; 3]);
     let mut diffuse = vec![0.0f32; 3 * w * h];
     let mut specular = vec![0.0f32; 3 * w * h];
     diffuse
@@ -229,13 +246,22 @@ pub fn render_view(
                         n = add(n, scale(from_f32(mesh.normals[face[c] as usize]), wts[c]));
                     }
                     let n = normalize_or(n, normalize_or(p, [0.0, 0.0, 1.0]));
-                    let to_camera = normalize_or(sub(view.center, p), n);
-                    let sh = shade_skin(p, n, to_camera, scene.skin, scene.lighting);
+                    let prop = match scene.face_prop.get(tri as usize) {
+                        Some(&k) if k > 0 => scene.props.get(usize::from(k) - 1),
+                        _ => None,
+                    };
+                    let sh = match prop {
+                        Some(prop) => shade_matte(prop.albedo(p), n, scene.lighting),
+                        None => {
+                            let to_camera = normalize_or(sub(view.center, p), n);
+                            shade_skin(p, n, to_camera, scene.skin, scene.lighting)
+                        }
+                    };
                     (sh.diffuse, sh.specular)
                 };
                 for c in 0..3 {
-                    drow[3 * i + c] = d[c] as f32;
-                    srow[3 * i + c] = s[c] as f32;
+                    drow[3 * i + c] = (d[c] * gain[c]) as f32;
+                    srow[3 * i + c] = (s[c] * gain[c]) as f32;
                 }
             }
         });
@@ -246,13 +272,27 @@ pub fn render_view(
         SHOT_NOISE_GAIN * scene.noise_scale * scene.noise_scale,
         derive_seed(scene.seed, 0x4E4F_4953_0000 ^ index as u64),
     );
-    let input8 = input.par_iter().map(|&v| srgb8_from_linear(v)).collect();
+    let input8: Vec<u8> = input.par_iter().map(|&v| srgb8_from_linear(v)).collect();
+    let perfect = input8
+        .par_chunks_exact(3)
+        .zip(input.par_chunks_exact(3))
+        .zip(
+            specular
+                .par_chunks_exact(3)
+                .zip(diffuse.par_chunks_exact(3)),
+        )
+        .flat_map_iter(|((codes, x), (s, d))| {
+            let saturated = codes.iter().any(|&c| c >= SATURATED_CODE);
+            (0..3).map(move |c| if saturated { d[c] } else { x[c] - s[c] })
+        })
+        .collect();
     Ok(ViewRender {
         raster,
         diffuse,
         specular,
         input,
         input8,
+        perfect,
     })
 }
 

@@ -15,6 +15,7 @@ pub mod head;
 pub mod image;
 pub mod lighting;
 pub mod noise;
+pub mod props;
 pub mod render;
 pub mod rng;
 pub mod skin;

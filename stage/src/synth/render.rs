@@ -90,6 +90,20 @@ pub fn shade_skin(
     shading_from(&material, lighting, normal, s)
 }
 
+/// Shade a matte point (no specular at all) of linear RGB `albedo` at unit `normal`: Lambert under the
+/// whole lighting, as the skin's diffuse.
+pub fn shade_matte(albedo: [f64; 3], normal: [f64; 3], lighting: &Lighting) -> Shading {
+    let material = SurfaceMaterial {
+        albedo,
+        specular: super::skin::SpecularParams {
+            alpha: 1.0,
+            strength: 0.0,
+            f0: 0.0,
+        },
+    };
+    shading_from(&material, lighting, normal, 0.0)
+}
+
 /// Mild sensor noise on linear values, in place: Gaussian with variance `read_sigma² + shot_gain · v`
 /// (read noise plus a shot-noise term growing with the signal). Deterministic for `seed`.
 pub fn add_sensor_noise(data: &mut [f32], read_sigma: f64, shot_gain: f64, seed: u64) {

@@ -49,7 +49,36 @@ pub struct Skin {
     pub tone: [f64; 3],
     /// Share of freckle cells holding a freckle (before the low-frequency modulation).
     pub freckle_density: f64,
+    /// How the specular lobe departs from the regional map (`hlr synth --specular-scale`, `--roughness`,
+    /// `--f0`).
+    pub lobe: LobeOverride,
 }
+
+/// `hlr synth`'s changes to the skin's specular lobe; the default changes nothing.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LobeOverride {
+    /// Multiplier of the strength everywhere (0: matte skin).
+    pub strength_scale: f64,
+    /// The roughness α as a range `[lo, hi]`: the regional map rescaled into it, `None` keeps the map.
+    pub roughness: Option<[f64; 2]>,
+    /// Fresnel reflectance at normal incidence.
+    pub f0: f64,
+}
+
+impl Default for LobeOverride {
+    fn default() -> Self {
+        Self {
+            strength_scale: 1.0,
+            roughness: None,
+            f0: SKIN_F0,
+        }
+    }
+}
+
+/// The regional map's roughness at the T-zone and at the cheeks: what `LobeOverride::roughness` maps to its
+/// `lo` and `hi` (rougher points, the brows, clamp to `hi`).
+const MAP_ALPHA_SMOOTH: f64 = 0.11;
+const MAP_ALPHA_ROUGH: f64 = 0.40;
 
 impl Skin {
     /// Skin for `seed` on a head with `layout`: a light-to-medium tone, seeded freckle density.
@@ -63,7 +92,14 @@ impl Skin {
             layout: layout.clone(),
             tone,
             freckle_density: rng.uniform(0.55, 0.8),
+            lobe: LobeOverride::default(),
         }
+    }
+
+    /// The same skin with the specular lobe changed by `lobe`.
+    pub fn with_lobe(mut self, lobe: LobeOverride) -> Self {
+        self.lobe = lobe;
+        self
     }
 
     fn layer(&self, k: u64) -> u64 {
@@ -129,17 +165,26 @@ impl Skin {
         );
         let mut alpha = 0.30;
         let mut strength = 1.2;
-        alpha += (0.40 - alpha) * c;
-        alpha += (0.11 - alpha) * t;
+        alpha += (MAP_ALPHA_ROUGH - alpha) * c;
+        alpha += (MAP_ALPHA_SMOOTH - alpha) * t;
         strength += (3.0 - strength) * t;
         alpha += (0.20 - alpha) * lips;
         strength += (1.4 - strength) * lips;
         alpha += (0.60 - alpha) * brow;
         strength += (0.25 - strength) * brow;
+        let alpha = (alpha * (1.0 - 0.2 * oil)).clamp(0.08, 0.9);
+        let alpha = match self.lobe.roughness {
+            None => alpha,
+            Some([lo, hi]) => {
+                let w = ((alpha - MAP_ALPHA_SMOOTH) / (MAP_ALPHA_ROUGH - MAP_ALPHA_SMOOTH))
+                    .clamp(0.0, 1.0);
+                lo + (hi - lo) * w
+            }
+        };
         SpecularParams {
-            alpha: (alpha * (1.0 - 0.2 * oil)).clamp(0.08, 0.9),
-            strength: (strength * (1.0 + 0.4 * oil)).max(0.0),
-            f0: SKIN_F0,
+            alpha,
+            strength: (strength * (1.0 + 0.4 * oil)).max(0.0) * self.lobe.strength_scale,
+            f0: self.lobe.f0,
         }
     }
 
@@ -232,6 +277,38 @@ mod tests {
             assert!(t.alpha < cheek.alpha, "{t:?} {cheek:?}");
             assert!(t.strength > cheek.strength);
         }
+    }
+
+    #[test]
+    fn lobe_override_rescales_roughness_strength_and_f0() {
+        let shape = HeadShape::from_seed(5);
+        let l = &shape.layout;
+        let plain = Skin::new(2, l);
+        let broad = plain.clone().with_lobe(LobeOverride {
+            strength_scale: 0.5,
+            roughness: Some([0.3, 0.5]),
+            f0: 0.04,
+        });
+        let matte = plain.clone().with_lobe(LobeOverride {
+            strength_scale: 0.0,
+            ..LobeOverride::default()
+        });
+        for p in [l.nose_tip, l.forehead, l.cheeks[0], l.brows[1], l.mouth] {
+            let (a, b, m) = (
+                plain.specular_params(p),
+                broad.specular_params(p),
+                matte.specular_params(p),
+            );
+            assert!((0.3..=0.5).contains(&b.alpha), "{b:?}");
+            assert!((b.strength - 0.5 * a.strength).abs() < 1e-12);
+            assert_eq!(b.f0, 0.04);
+            assert_eq!(m.strength, 0.0);
+            assert_eq!((m.alpha, m.f0), (a.alpha, a.f0));
+            assert_eq!(plain.albedo(p), broad.albedo(p));
+        }
+        // The map's order survives: the T-zone stays smoother than the cheeks.
+        let nose = broad.specular_params(l.nose_tip).alpha;
+        assert!(nose < broad.specular_params(l.cheeks[1]).alpha);
     }
 
     #[test]

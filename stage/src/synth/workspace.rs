@@ -16,9 +16,26 @@
 //!   by `--mesh-noise`, dented under the strongest highlights; face normals and, as vertex colours, the
 //!   mean 8-bit colour of the views that see the vertex (what a fused point cloud carries).
 //! - `ground_truth/`: `diffuse/`, `specular/` (sRGB PNG of the noiseless linear terms), `mask/` (grey PNG,
-//!   255 where the head is seen), `diffuse-linear/`, `specular-linear/`, `render-linear/` (32-bit EXR;
-//!   diffuse + specular = render), `mesh.ply` (the true head), `meta.json` (seed, settings, lighting,
-//!   camera, rough mesh, per-view figures).
+//!   255 where the head or a prop is seen), `perfect/` (sRGB PNG: a perfect removal that keeps the camera's
+//!   noise, the input before its encode minus the true specular, the true diffuse where the input clips),
+//!   `diffuse-linear/`, `specular-linear/`, `render-linear/` (32-bit EXR; diffuse + specular = render),
+//!   `mesh.ply` (the true head and props), `meta.json` (seed, settings, lighting, camera, per-view gains,
+//!   props, rough mesh, per-view figures).
+//!
+//! # Real photographs' departures (each off by default, so the default capture is unchanged)
+//! - `--exposure-jitter S`, `--wb-jitter S`: a gain per view and channel (`Settings::view_gains`) on the
+//!   radiance before the noise and the 8-bit encode. Decision: the ground truth carries the same gain (the
+//!   truth a view is scored against is its own diffuse as photographed), since a highlight remover should
+//!   not change the exposure; only the specular is to go.
+//! - `--mesh-shift-px P`: the rough mesh (head and props) moved by P pixels' worth at the head's distance
+//!   (`distance / focal`), along one seeded direction wobbling slowly over the scene (features of 6 cm):
+//!   in each view its image is off by up to P px (P times the sine of the angle between the shift and the
+//!   view ray). The poses, points and the true scene stay exact.
+//! - `--matte-props N`: `props` (white and grey, Lambertian, no specular) in the true scene and, coarser and
+//!   perturbed like the head, in the rough mesh.
+//! - `--specular-scale`, `--roughness LO,HI`, `--f0`: the skin's GGX lobe (`skin::LobeOverride`); 0 gives a
+//!   fully matte capture, `--roughness 0.3,0.5` the broad sheen measured skin has (Weyrich et al. 2006).
+//! - `--lights N`: 1-3 lights besides the SH environment instead of the seed's count.
 //!
 //! One shared camera, because it is what a studio rig of identical cameras gives and what COLMAP's
 //! `--ImageReader.single_camera 1` produces, so `point_triangulator` can be run on the true model against a
@@ -39,16 +56,19 @@ use colmap_io::{
 use rayon::prelude::*;
 use serde_json::json;
 
-use super::capture::{rig_from_params, Lens, Rig, RigParams};
+use super::capture::{focal_for_framing, rig_from_params, Lens, Rig, RigParams};
+use super::head::vertex_normals;
 use super::head::{head_mesh, radial_error, rough_mesh, HeadShape, RoughParams, TriMesh};
 use super::image::{
     pixel_rays, raster_view, render_view, SceneRef, ViewRender, READ_NOISE_SIGMA, SATURATED_CODE,
     SHOT_NOISE_GAIN,
 };
 use super::lighting::{chromaticity_from_name, Lighting};
+use super::noise::{fbm, FBM3_RMS};
+use super::props::{append_mesh, matte_props, MAX_PROPS};
 use super::render::highlight_dents;
 use super::rng::{derive_seed, SplitMix64};
-use super::skin::Skin;
+use super::skin::{LobeOverride, Skin};
 use super::vec3::{add, cross, dot, from_f32, norm, normalize_or, scale, sub};
 use crate::cli::{SynthArgs, SynthCameraModel, SynthFormat};
 use crate::output::AtomicOutput;
@@ -111,8 +131,18 @@ pub struct Settings {
     pub lens: Lens,
     /// Which COLMAP's files.
     pub format: SynthFormat,
-    /// Number of lights (1-3, from the seed).
+    /// Number of lights (1-3: `--lights`, or from the seed).
     pub lights: usize,
+    /// SD of the per-view exposure, stops.
+    pub exposure_jitter: f64,
+    /// SD of the per-view, per-channel log white-balance gain.
+    pub wb_jitter: f64,
+    /// Misregistration of the rough mesh, pixels.
+    pub mesh_shift_px: f64,
+    /// How many matte props.
+    pub matte_props: usize,
+    /// The skin's specular lobe changes.
+    pub lobe: LobeOverride,
 }
 
 impl Settings {
@@ -160,6 +190,32 @@ impl Settings {
         if !(20..=4_000_000).contains(&args.triangles) {
             bail!("--triangles {}: must be 20 to 4 000 000", args.triangles);
         }
+        let lights = match args.lights {
+            Some(n) if !(1..=3).contains(&n) => bail!("--lights {n}: must be 1, 2 or 3"),
+            Some(n) => n,
+            None => 1 + (derive_seed(args.seed, 0x4C49_4E55) % 3) as usize,
+        };
+        for (flag, v, hi) in [
+            ("--exposure-jitter", args.exposure_jitter, 2.0),
+            ("--wb-jitter", args.wb_jitter, 1.0),
+            ("--mesh-shift-px", args.mesh_shift_px, 50.0),
+            ("--specular-scale", args.specular_scale, 10.0),
+            ("--f0", args.f0, 1.0),
+        ] {
+            if !(v.is_finite() && (0.0..=hi).contains(&v)) {
+                bail!("{flag} {v}: must be between 0 and {hi}");
+            }
+        }
+        if args.matte_props > MAX_PROPS {
+            bail!(
+                "--matte-props {}: at most {MAX_PROPS} props",
+                args.matte_props
+            );
+        }
+        let roughness = match &args.roughness {
+            None => None,
+            Some(text) => Some(parse_roughness(text)?),
+        };
         let lens = match args.camera_model {
             SynthCameraModel::Pinhole => Lens::Pinhole,
             SynthCameraModel::SimpleRadial => Lens::SimpleRadial { k: SIMPLE_RADIAL_K },
@@ -178,8 +234,37 @@ impl Settings {
             triangles: args.triangles,
             lens,
             format: args.format,
-            lights: 1 + (derive_seed(args.seed, 0x4C49_4E55) % 3) as usize,
+            lights,
+            exposure_jitter: args.exposure_jitter,
+            wb_jitter: args.wb_jitter,
+            mesh_shift_px: args.mesh_shift_px,
+            matte_props: args.matte_props,
+            lobe: LobeOverride {
+                strength_scale: args.specular_scale,
+                roughness,
+                f0: args.f0,
+            },
         })
+    }
+
+    /// Per view, the camera's RGB gain: `2^(σ_e z_j) · e^(σ_wb z_jc)` with standard normal draws from the
+    /// seed, each channel's log gain centred over the views (the capture's geometric mean stays 1, so the
+    /// jitter moves views against each other, not the whole capture). Empty when there is no jitter.
+    pub fn view_gains(&self) -> Vec<[f64; 3]> {
+        if self.exposure_jitter == 0.0 && self.wb_jitter == 0.0 {
+            return Vec::new();
+        }
+        let mut rng = SplitMix64::new(derive_seed(self.seed, 0x4741_494E));
+        let logs: Vec<[f64; 3]> = (0..self.views)
+            .map(|_| {
+                let e = std::f64::consts::LN_2 * self.exposure_jitter * rng.normal();
+                [0, 1, 2].map(|_| e + self.wb_jitter * rng.normal())
+            })
+            .collect();
+        let mean = [0, 1, 2].map(|c| logs.iter().map(|l| l[c]).sum::<f64>() / logs.len() as f64);
+        logs.iter()
+            .map(|l| [0, 1, 2].map(|c| (l[c] - mean[c]).exp()))
+            .collect()
     }
 
     /// The camera rig.
@@ -192,6 +277,19 @@ impl Settings {
             lens: self.lens,
             ..RigParams::default()
         }
+    }
+}
+
+/// `--roughness LO,HI`: two numbers, 0 < LO ≤ HI ≤ 1.
+fn parse_roughness(text: &str) -> Result<[f64; 2]> {
+    let parts: Vec<f64> = text
+        .split(',')
+        .map(|p| p.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow::anyhow!("--roughness {text}: {e}; expected LO,HI such as 0.3,0.5"))?;
+    match parts[..] {
+        [lo, hi] if lo > 0.0 && lo <= hi && hi <= 1.0 => Ok([lo, hi]),
+        _ => bail!("--roughness {text}: expected LO,HI with 0 < LO <= HI <= 1, such as 0.3,0.5"),
     }
 }
 
@@ -351,19 +449,35 @@ pub fn write_workspace(settings: &Settings, out: &AtomicOutput, quiet: bool) -> 
     let seed = settings.seed;
     let shape = HeadShape::from_seed(seed);
     let mesh = head_mesh(&shape, settings.triangles);
-    let skin = Skin::new(seed, &shape.layout);
+    let skin = Skin::new(seed, &shape.layout).with_lobe(settings.lobe);
     let lighting = Lighting::studio(seed, settings.chroma, settings.lights);
     let rig: Rig = rig_from_params(&settings.rig_params(), [0.0; 3]);
     let camera = &rig.camera;
     let rays = pixel_rays(camera);
+    // The true scene: the head, then each matte prop (its faces tagged k + 1).
+    let props = matte_props(seed, settings.matte_props);
+    let mut scene_mesh = mesh.clone();
+    let mut face_prop = Vec::new();
+    if !props.is_empty() {
+        face_prop = vec![0u8; mesh.faces.len()];
+        for (k, prop) in props.iter().enumerate() {
+            let m = prop.mesh(PROP_TRUE_EDGE, &|_: [f64; 3]| 0.0);
+            face_prop.extend(std::iter::repeat(k as u8 + 1).take(m.faces.len()));
+            append_mesh(&mut scene_mesh, &m);
+        }
+    }
+    let gains = settings.view_gains();
     let scene = SceneRef {
-        mesh: &mesh,
+        mesh: &scene_mesh,
         skin: &skin,
         lighting: &lighting,
         camera,
         rays: &rays,
         seed,
         noise_scale: settings.noise_scale,
+        gains: &gains,
+        face_prop: &face_prop,
+        props: &props,
     };
 
     // The rough mesh's density needs the head's coverage of every view.
@@ -398,8 +512,44 @@ pub fn write_workspace(settings: &Settings, out: &AtomicOutput, quiet: bool) -> 
         seed: derive_seed(seed, 0x524F_5547_4800),
         ..RoughParams::default()
     };
-    let rough = rough_mesh(&shape, &rough_params, &dents);
-    let candidates = surface_points(&mesh, SPARSE_CANDIDATES, derive_seed(seed, 0x5350_4152));
+    let mut rough = rough_mesh(&shape, &rough_params, &dents);
+    let rough_edge = mean_edge(&rough);
+    // Misregistration: every rough vertex (head and props alike) moved by P pixels' worth at the head's
+    // distance, along a direction that varies slowly over the scene.
+    let metres_per_px = settings.rig_params().distance / focal_for_framing(&settings.rig_params());
+    let shift_seed = derive_seed(seed, 0x5348_4946);
+    let shift_dir = {
+        let mut rng = SplitMix64::new(shift_seed);
+        normalize_or([rng.normal(), rng.normal(), rng.normal()], [1.0, 0.0, 0.0])
+    };
+    let shift = |p: [f64; 3]| -> [f64; 3] {
+        let wobble = [1u64, 2, 3]
+            .map(|k| SHIFT_WOBBLE * fbm(derive_seed(shift_seed, k), p, SHIFT_SCALE, 3) / FBM3_RMS);
+        scale(
+            normalize_or(add(shift_dir, wobble), shift_dir),
+            settings.mesh_shift_px * metres_per_px,
+        )
+    };
+    if settings.mesh_shift_px > 0.0 {
+        shift_mesh(&mut rough, &shift);
+    }
+    let rough_head_vertices = rough.vertices.len();
+    let rough_radial = rms(&radial_error(&shape, &rough));
+    let noise_seed = derive_seed(seed, 0x5052_4E4F);
+    for prop in &props {
+        let mut m = prop.mesh(rough_edge, &|p: [f64; 3]| {
+            settings.mesh_noise / FBM3_RMS * fbm(noise_seed, p, rough_params.noise_scale, 3)
+        });
+        if settings.mesh_shift_px > 0.0 {
+            shift_mesh(&mut m, &shift);
+        }
+        append_mesh(&mut rough, &m);
+    }
+    let candidates = surface_points(
+        &scene_mesh,
+        SPARSE_CANDIDATES,
+        derive_seed(seed, 0x5350_4152),
+    );
 
     let bar = if quiet {
         indicatif::ProgressBar::hidden()
@@ -588,10 +738,10 @@ pub fn write_workspace(settings: &Settings, out: &AtomicOutput, quiet: bool) -> 
     rough_ply.normals = Some(rough_ply.vertex_normals_from_faces());
     write_ply(out.file("dense/meshed-poisson.ply")?, &rough_ply)?;
     let true_ply = Mesh {
-        vertices: mesh.vertices.clone(),
-        normals: Some(mesh.normals.clone()),
+        vertices: scene_mesh.vertices.clone(),
+        normals: Some(scene_mesh.normals.clone()),
         colors: None,
-        faces: mesh.faces.clone(),
+        faces: scene_mesh.faces.clone(),
     };
     write_ply(out.file("ground_truth/mesh.ply")?, &true_ply)?;
 
@@ -621,7 +771,23 @@ pub fn write_workspace(settings: &Settings, out: &AtomicOutput, quiet: bool) -> 
             "rough_vertices": match settings.rough { RoughDensity::Vertices(n) => Some(n), _ => None },
             "triangles": settings.triangles,
             "format": match settings.format { SynthFormat::Colmap38 => "colmap38", SynthFormat::Colmap4 => "colmap4" },
+            "lights": settings.lights,
+            "exposure_jitter_stops": settings.exposure_jitter,
+            "wb_jitter": settings.wb_jitter,
+            "mesh_shift_px": settings.mesh_shift_px,
+            "matte_props": settings.matte_props,
+            "specular_scale": settings.lobe.strength_scale,
+            "roughness": settings.lobe.roughness,
+            "f0": settings.lobe.f0,
         },
+        "view_gains": if gains.is_empty() { vec![[1.0; 3]; rig.views.len()] } else { gains.clone() },
+        "view_gains_model": "input = gain * (diffuse + specular) + noise per view and channel; ground_truth/{diffuse,specular,perfect} carry the same gain (the view as photographed)",
+        "props": props.iter().map(|p| json!({
+            "name": p.name,
+            "centre": p.centre,
+            "albedo": p.level,
+            "shape": format!("{:?}", p.shape),
+        })).collect::<Vec<_>>(),
         "camera": {
             "camera_id": camera.camera_id,
             "model": camera.model.name(),
@@ -641,7 +807,7 @@ pub fn write_workspace(settings: &Settings, out: &AtomicOutput, quiet: bool) -> 
         },
         "reflectance": {
             "diffuse": "Lambertian albedo/pi * C * (SH irradiance + sum_i E_i max(0, n.l_i)), smooth normal",
-            "specular": "C * sum_i E_i (n.l_i) GGX(D, Smith G, Schlick F, f0 0.028), per-point roughness and strength, pore-bumped normal, alpha widened by each light's angular radius",
+            "specular": format!("C * sum_i E_i (n.l_i) GGX(D, Smith G, Schlick F, f0 {}), per-point roughness and strength, pore-bumped normal, alpha widened by each light's angular radius; matte props have none", settings.lobe.f0),
         },
         "sensor_noise": {
             "read_sigma": READ_NOISE_SIGMA * settings.noise_scale,
@@ -666,7 +832,11 @@ pub fn write_workspace(settings: &Settings, out: &AtomicOutput, quiet: bool) -> 
             "smoothing_passes": rough_params.smoothing,
             "noise_scale_m": rough_params.noise_scale,
             "mesh_noise_m": settings.mesh_noise,
-            "rms_radial_error_m": rms(&radial_error(&shape, &rough)),
+            "rms_radial_error_m": rough_radial,
+            "head_vertices": rough_head_vertices,
+            "mean_edge_m": rough_edge,
+            "shift_px": settings.mesh_shift_px,
+            "shift_m": settings.mesh_shift_px * metres_per_px,
             "dents": dents.iter().map(|d| json!({
                 "centre": d.centre, "radius_m": d.radius, "depth_m": d.depth,
             })).collect::<Vec<_>>(),
@@ -687,6 +857,44 @@ pub fn write_workspace(settings: &Settings, out: &AtomicOutput, quiet: bool) -> 
     std::fs::write(&meta_path, serde_json::to_string_pretty(&meta)? + "\n")
         .with_context(|| format!("writing {}", meta_path.display()))?;
     Ok(summary)
+}
+
+/// Edge length of the true props' tessellation (metres).
+const PROP_TRUE_EDGE: f64 = 0.003;
+/// How far the mesh shift's direction wanders (relative to its constant part) and over what size (metres).
+const SHIFT_WOBBLE: f64 = 0.7;
+const SHIFT_SCALE: f64 = 0.06;
+
+/// Mean edge length of `mesh`.
+fn mean_edge(mesh: &TriMesh) -> f64 {
+    let mut sum = 0.0;
+    for f in &mesh.faces {
+        for k in 0..3 {
+            let (a, b) = (
+                mesh.vertices[f[k] as usize],
+                mesh.vertices[f[(k + 1) % 3] as usize],
+            );
+            sum += norm(sub(from_f32(a), from_f32(b)));
+        }
+    }
+    sum / (3 * mesh.faces.len()).max(1) as f64
+}
+
+/// Moves every vertex `p` of `mesh` by `shift(p)`, normals recomputed.
+fn shift_mesh(mesh: &mut TriMesh, shift: &dyn Fn([f64; 3]) -> [f64; 3]) {
+    let moved: Vec<[f64; 3]> = mesh
+        .vertices
+        .iter()
+        .map(|v| {
+            let p = from_f32(*v);
+            add(p, shift(p))
+        })
+        .collect();
+    mesh.normals = vertex_normals(&moved, &mesh.faces)
+        .iter()
+        .map(|n| super::vec3::to_f32(*n))
+        .collect();
+    mesh.vertices = moved.iter().map(|v| super::vec3::to_f32(*v)).collect();
 }
 
 /// Root mean square.
@@ -738,6 +946,7 @@ fn write_view_images(out: &AtomicOutput, name: &str, img: ViewRender) -> Result<
         diffuse,
         specular,
         input,
+        perfect,
         ..
     } = img;
     let jobs = vec![
@@ -754,6 +963,11 @@ fn write_view_images(out: &AtomicOutput, name: &str, img: ViewRender) -> Result<
         ImageJob {
             rel: format!("ground_truth/specular/{name}"),
             image: rgb(specular.clone()),
+            info: Some(PNG8_RGB),
+        },
+        ImageJob {
+            rel: format!("ground_truth/perfect/{name}"),
+            image: rgb(perfect),
             info: Some(PNG8_RGB),
         },
         ImageJob {
@@ -797,6 +1011,7 @@ mod tests {
 
     use super::*;
     use crate::cli::{SynthCameraModel, SynthFormat};
+    use crate::synth::lighting::chromaticity_from_name;
 
     fn small_args(out: PathBuf) -> SynthArgs {
         SynthArgs {
@@ -814,6 +1029,14 @@ mod tests {
             triangles: 6000,
             camera_model: SynthCameraModel::SimpleRadial,
             format: SynthFormat::Colmap38,
+            lights: None,
+            exposure_jitter: 0.0,
+            wb_jitter: 0.0,
+            mesh_shift_px: 0.0,
+            matte_props: 0,
+            specular_scale: 1.0,
+            roughness: None,
+            f0: crate::synth::skin::SKIN_F0,
             overwrite: false,
         }
     }
@@ -1121,6 +1344,225 @@ mod tests {
         assert_eq!(files(&args.out), before);
     }
 
+    /// A view's linear EXR of `kind` in workspace `ws`.
+    fn exr(ws: &Path, kind: &str, view: usize) -> RgbImage {
+        read_image(
+            ws.join(format!("ground_truth/{kind}/cam{view:02}.exr")),
+            Encoding::Linear,
+        )
+        .unwrap()
+        .0
+    }
+
+    /// A view's 8-bit PNG codes under `rel` (`images`, `ground_truth/perfect`, ...).
+    fn codes(ws: &Path, rel: &str, view: usize) -> Vec<u8> {
+        let path = ws.join(format!("{rel}/cam{view:02}.png"));
+        let (img, _) = read_image(path, Encoding::Srgb).unwrap();
+        img.data
+            .iter()
+            .map(|v| colmap_io::srgb::srgb8_from_linear(*v))
+            .collect()
+    }
+
+    #[test]
+    fn exposure_and_white_balance_gains_scale_each_view_and_its_truth() {
+        let t = tempfile::tempdir().unwrap();
+        let plain = small_args(t.path().join("plain"));
+        let jittered = SynthArgs {
+            exposure_jitter: 0.3,
+            wb_jitter: 0.05,
+            ..small_args(t.path().join("jit"))
+        };
+        synth(&plain, 2);
+        synth(&jittered, 2);
+        let settings = Settings::from_args(&jittered).unwrap();
+        let gains = settings.view_gains();
+        assert_eq!(gains.len(), 4);
+        assert!(Settings::from_args(&plain).unwrap().view_gains().is_empty());
+        // Centred: each channel's log gains sum to 0; and they differ between views and channels.
+        for c in 0..3 {
+            let s: f64 = gains.iter().map(|g| g[c].ln()).sum();
+            assert!(s.abs() < 1e-12, "{s}");
+        }
+        assert!(gains.iter().any(|g| (g[0] / g[2] - 1.0).abs() > 0.01));
+        assert!(gains.iter().any(|g| (g[1] - 1.0).abs() > 0.05));
+        let meta: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(jittered.out.join("ground_truth/meta.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(meta["view_gains"][1][2].as_f64(), Some(gains[1][2]));
+        for v in 0..4 {
+            for kind in ["diffuse-linear", "specular-linear"] {
+                let (a, b) = (exr(&plain.out, kind, v), exr(&jittered.out, kind, v));
+                for k in 0..a.data.len() {
+                    let want = f64::from(a.data[k]) * gains[v][k % 3];
+                    assert!((f64::from(b.data[k]) - want).abs() <= 1e-6 * want.max(1e-3));
+                }
+            }
+            // The input follows its gain: the mean input over the head, per channel, scales with it.
+            let (ia, ib) = (
+                codes(&plain.out, "images", v),
+                codes(&jittered.out, "images", v),
+            );
+            for c in 0..3 {
+                let mean = |x: &[u8]| {
+                    x.iter()
+                        .skip(c)
+                        .step_by(3)
+                        .map(|&y| f64::from(colmap_io::srgb::linear_from_srgb8(y)))
+                        .sum::<f64>()
+                };
+                let ratio = mean(&ib) / mean(&ia);
+                assert!(
+                    (ratio / gains[v][c] - 1.0).abs() < 0.03,
+                    "view {v} channel {c}: {ratio} vs {:?}",
+                    gains[v]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_perfect_removal_is_the_input_less_the_true_specular() {
+        let t = tempfile::tempdir().unwrap();
+        let args = small_args(t.path().join("ws"));
+        synth(&args, 2);
+        let quiet = SynthArgs {
+            noise_scale: 0.0,
+            ..small_args(t.path().join("quiet"))
+        };
+        synth(&quiet, 2);
+        let (mut far, mut n, mut removed) = (0usize, 0usize, 0usize);
+        for v in 0..4 {
+            // Without noise the perfect removal is the true diffuse (to a code of float rounding).
+            let (p, d) = (
+                codes(&quiet.out, "ground_truth/perfect", v),
+                codes(&quiet.out, "ground_truth/diffuse", v),
+            );
+            assert!(p.iter().zip(&d).all(|(a, b)| a.abs_diff(*b) <= 1));
+            // With noise: the input where the truth has no specular, darker where it has.
+            let (input, perfect) = (
+                codes(&args.out, "images", v),
+                codes(&args.out, "ground_truth/perfect", v),
+            );
+            let spec = exr(&args.out, "specular-linear", v);
+            for k in 0..input.len() {
+                let px = 3 * (k / 3);
+                let saturated = input[px..px + 3].iter().any(|&c| c >= SATURATED_CODE);
+                if spec.data[k] == 0.0 && !saturated {
+                    assert_eq!(input[k], perfect[k]);
+                } else if spec.data[k] > 0.05 && !saturated {
+                    removed += usize::from(perfect[k] < input[k]);
+                    n += 1;
+                }
+                far += usize::from(perfect[k].abs_diff(d[k]) > 12);
+            }
+        }
+        assert!(n > 50 && removed == n, "{removed}/{n}");
+        assert!(far < 4 * 96 * 128 * 3 / 100, "{far}");
+    }
+
+    #[test]
+    fn the_mesh_shift_moves_every_rough_vertex_by_its_pixels() {
+        let t = tempfile::tempdir().unwrap();
+        let plain = small_args(t.path().join("plain"));
+        let shifted = SynthArgs {
+            mesh_shift_px: 2.0,
+            ..small_args(t.path().join("shift"))
+        };
+        synth(&plain, 2);
+        synth(&shifted, 2);
+        let a = read_ply(plain.out.join("dense/meshed-poisson.ply")).unwrap();
+        let b = read_ply(shifted.out.join("dense/meshed-poisson.ply")).unwrap();
+        assert_eq!(a.faces, b.faces);
+        let rec = read_binary(plain.out.join("sparse/0")).unwrap();
+        let cam = &rec.cameras[0];
+        let rho = 0.8 / focal_for_framing(&Settings::from_args(&shifted).unwrap().rig_params());
+        let (mut sum, mut n, mut most) = (0.0, 0usize, 0.0f64);
+        for (p, q) in a.vertices.iter().zip(&b.vertices) {
+            let (p, q) = (from_f32(*p), from_f32(*q));
+            assert!((norm(sub(q, p)) / (2.0 * rho) - 1.0).abs() < 1e-3);
+            for im in &rec.images {
+                let (Some(x), Some(y)) = (
+                    cam.project(im.cam_from_world.transform_point(p)),
+                    cam.project(im.cam_from_world.transform_point(q)),
+                ) else {
+                    continue;
+                };
+                let d = ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2)).sqrt();
+                sum += d;
+                most = most.max(d);
+                n += 1;
+            }
+        }
+        let mean = sum / n as f64;
+        // Off by up to 2 px (a little more on the near side of the head), about 1.5 on average.
+        assert!(mean > 0.6 && mean < 2.0 && most < 2.5, "{mean} {most}");
+        // The images and the truth are those of the unshifted capture.
+        assert_eq!(
+            codes(&plain.out, "images", 1),
+            codes(&shifted.out, "images", 1)
+        );
+    }
+
+    #[test]
+    fn matte_props_and_a_matte_face_have_no_specular() {
+        let t = tempfile::tempdir().unwrap();
+        let plain = small_args(t.path().join("plain"));
+        let props = SynthArgs {
+            matte_props: 4,
+            ..small_args(t.path().join("props"))
+        };
+        let matte = SynthArgs {
+            specular_scale: 0.0,
+            matte_props: 2,
+            ..small_args(t.path().join("matte"))
+        };
+        let a = synth(&plain, 2);
+        let b = synth(&props, 2);
+        synth(&matte, 2);
+        assert!(b.rough_vertices > a.rough_vertices);
+        let chroma = chromaticity_from_name("warm").unwrap();
+        for v in 0..4 {
+            let mask = |ws: &Path| {
+                let (m, _) = read_image(
+                    ws.join(format!("ground_truth/mask/cam{v:02}.png")),
+                    Encoding::Srgb,
+                )
+                .unwrap();
+                m.data.chunks(3).map(|c| c[0] > 0.5).collect::<Vec<bool>>()
+            };
+            let (ma, mb) = (mask(&plain.out), mask(&props.out));
+            let (spec, diff) = (
+                exr(&props.out, "specular-linear", v),
+                exr(&props.out, "diffuse-linear", v),
+            );
+            let mut prop_pixels = 0;
+            for i in 0..ma.len() {
+                // Where a prop is seen and the head is not: no specular, and the light's own colour.
+                if mb[i] && !ma[i] {
+                    prop_pixels += 1;
+                    let d = &diff.data[3 * i..3 * i + 3];
+                    assert!(spec.data[3 * i..3 * i + 3].iter().all(|s| *s == 0.0));
+                    let k = f64::from(d[0]) / chroma[0];
+                    for c in 0..3 {
+                        assert!((f64::from(d[c]) - k * chroma[c]).abs() < 1e-5 * k.max(1.0));
+                    }
+                }
+            }
+            assert!(prop_pixels > 300, "view {v}: {prop_pixels}");
+            // The fully matte capture: no specular anywhere, its perfect removal is its input.
+            assert!(exr(&matte.out, "specular-linear", v)
+                .data
+                .iter()
+                .all(|s| *s == 0.0));
+            assert_eq!(
+                codes(&matte.out, "images", v),
+                codes(&matte.out, "ground_truth/perfect", v)
+            );
+        }
+    }
+
     #[test]
     fn flags_are_checked() {
         let base = small_args(PathBuf::from("unused"));
@@ -1153,11 +1595,59 @@ mod tests {
                 arc_deg: f64::NAN,
                 ..base.clone()
             },
+            SynthArgs {
+                lights: Some(4),
+                ..base.clone()
+            },
+            SynthArgs {
+                exposure_jitter: -0.1,
+                ..base.clone()
+            },
+            SynthArgs {
+                wb_jitter: f64::INFINITY,
+                ..base.clone()
+            },
+            SynthArgs {
+                mesh_shift_px: -1.0,
+                ..base.clone()
+            },
+            SynthArgs {
+                matte_props: MAX_PROPS + 1,
+                ..base.clone()
+            },
+            SynthArgs {
+                specular_scale: -1.0,
+                ..base.clone()
+            },
+            SynthArgs {
+                roughness: Some("0.5,0.3".into()),
+                ..base.clone()
+            },
+            SynthArgs {
+                roughness: Some("0.3".into()),
+                ..base.clone()
+            },
+            SynthArgs {
+                roughness: Some("0,0.5".into()),
+                ..base.clone()
+            },
+            SynthArgs {
+                f0: 1.5,
+                ..base.clone()
+            },
         ] {
             assert!(Settings::from_args(&bad).is_err(), "{bad:?}");
         }
         let s = Settings::from_args(&base).unwrap();
         assert!((1..=3).contains(&s.lights));
+        assert_eq!(s.lobe, LobeOverride::default());
+        let given = SynthArgs {
+            lights: Some(3),
+            roughness: Some(" 0.3, 0.5".into()),
+            ..base.clone()
+        };
+        let g = Settings::from_args(&given).unwrap();
+        assert_eq!((g.lights, g.lobe.roughness), (3, Some([0.3, 0.5])));
         assert_eq!(
             s.rough,
             RoughDensity::PixelsPerVertex(DEFAULT_PIXELS_PER_VERTEX)
