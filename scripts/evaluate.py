@@ -118,11 +118,11 @@ The suite: `hlr synth` captures in families, each family one departure of real p
 capture, every family on the same seeds (so the same heads and lights: the families are paired):
   studio         today's generator, none of the flags below
   exposure-wb    per-view exposure jitter 0.2 stops (SD) and white balance 0.04 (SD of each channel's log gain)
-  misregistered  the workspace's mesh misregistered by 2 px (`--mesh-shift-px 2`) on top of the rough mesh
+  misregistered  the workspace's mesh misregistered by 3 px (`--mesh-shift-px 3`) on top of the rough mesh
   matte-props    4 matte white and grey objects in the frame (collar, sphere, box, panel behind the head)
   sheen          a broad rough lobe over the whole face: GGX roughness 0.3-0.5, Fresnel F0 0.028 (Schlick)
   matte          no specular anywhere (`--specular-scale 0`) with 4 matte props, exposure 0.15 / WB 0.03 jitter
-                 and a 1.5 px misregistration: the do-no-harm family (the analogue of a matte real capture)
+                 and a 2 px misregistration: the do-no-harm family (the analogue of a matte real capture)
 Seed i of every family (i = 1, 2, ...) takes arc, light count and light colour from the i-th entry of SUITE_ARCS,
 SUITE_LIGHTS and SUITE_COLORS (cycled): arcs from +-30 to +-90 degrees, 1-3 lights plus the SH environment. The
 rough mesh is synth's default (about 17 covered pixels per vertex, Poisson-like), the noise a native pixel's.
@@ -136,11 +136,11 @@ absolute change (codes, over every pixel and channel of the frame)."""
 SUITE_FAMILIES = {
     "studio": [],
     "exposure-wb": ["--exposure-jitter", "0.2", "--wb-jitter", "0.04"],
-    "misregistered": ["--mesh-shift-px", "2"],
+    "misregistered": ["--mesh-shift-px", "3"],
     "matte-props": ["--matte-props", "4"],
     "sheen": ["--roughness", "0.3,0.5"],
     "matte": ["--specular-scale", "0", "--matte-props", "4", "--exposure-jitter", "0.15", "--wb-jitter", "0.03",
-              "--mesh-shift-px", "1.5"],
+              "--mesh-shift-px", "2"],
 }
 SUITE_ARCS = [60, 100, 140, 180]
 SUITE_LIGHTS = [1, 2, 3, 2]
