@@ -462,7 +462,7 @@ pub fn write_workspace(settings: &Settings, out: &AtomicOutput, quiet: bool) -> 
         face_prop = vec![0u8; mesh.faces.len()];
         for (k, prop) in props.iter().enumerate() {
             let m = prop.mesh(PROP_TRUE_EDGE, &|_: [f64; 3]| 0.0);
-            face_prop.extend(std::iter::repeat(k as u8 + 1).take(m.faces.len()));
+            face_prop.extend(std::iter::repeat_n(k as u8 + 1, m.faces.len()));
             append_mesh(&mut scene_mesh, &m);
         }
     }
