@@ -797,30 +797,50 @@ fn dynamic_from_rgb(path: &Path, image: &RgbImage, info: &ImageInfo) -> Result<D
 pub fn write_image(path: impl AsRef<Path>, image: &RgbImage, info: &ImageInfo) -> Result<()> {
     let path = path.as_ref();
     check_buffer(path, image)?;
-    match info.format {
-        FileFormat::Exr => {
-            return write_exr_channels(path, image, info.bit_depth == 16, info.channels)
-        }
-        FileFormat::Tiff => {}
-        FileFormat::Png | FileFormat::Jpeg if info.bit_depth == 32 => {
-            return Err(Error::image(
-                path,
-                format!("{:?} cannot hold 32-bit float samples", info.format),
-            ))
-        }
-        FileFormat::Png | FileFormat::Jpeg => {}
+    if info.format == FileFormat::Exr {
+        return write_exr_channels(path, image, info.bit_depth == 16, info.channels);
     }
-    let info = match info.format {
-        FileFormat::Jpeg => ImageInfo {
+    // A request no encoder takes fails before the file is made.
+    encodable_info(path, info)?;
+    let file = File::create(path).map_err(|e| Error::io(path, e))?;
+    let mut out = BufWriter::new(file);
+    encode_image(path, image, info, None, &mut out)?;
+    out.flush().map_err(|e| Error::io(path, e))
+}
+
+/// The layout the encoders write for `info` (JPEG: 8 bits, grey or RGB), or an error for what none can hold.
+pub(crate) fn encodable_info(path: &Path, info: &ImageInfo) -> Result<ImageInfo> {
+    match info.format {
+        FileFormat::Exr => Err(Error::image(
+            path,
+            "EXR is written by write_exr, not encoded here",
+        )),
+        FileFormat::Png | FileFormat::Jpeg if info.bit_depth == 32 => Err(Error::image(
+            path,
+            format!("{:?} cannot hold 32-bit float samples", info.format),
+        )),
+        FileFormat::Jpeg => Ok(ImageInfo {
             bit_depth: 8,
             channels: if info.channels <= 2 { 1 } else { 3 },
             ..*info
-        },
-        _ => *info,
-    };
+        }),
+        FileFormat::Png | FileFormat::Tiff => Ok(*info),
+    }
+}
+
+/// Encodes `image` as [`write_image`] does (PNG, JPEG or TIFF; not EXR) into `out`; `path` names the file in
+/// errors. `tiff_icc` is an ICC profile for a TIFF's `InterColorProfile` tag (the other formats' metadata is
+/// spliced in afterwards by `crate::metadata`).
+pub(crate) fn encode_image<W: Write + std::io::Seek>(
+    path: &Path,
+    image: &RgbImage,
+    info: &ImageInfo,
+    tiff_icc: Option<&[u8]>,
+    out: &mut W,
+) -> Result<()> {
+    check_buffer(path, image)?;
+    let info = encodable_info(path, info)?;
     let dynamic = dynamic_from_rgb(path, image, &info)?;
-    let file = File::create(path).map_err(|e| Error::io(path, e))?;
-    let mut out = BufWriter::new(file);
     let written = match info.format {
         FileFormat::Png => {
             use image::codecs::png::{CompressionType, FilterType, PngEncoder};
@@ -829,21 +849,27 @@ pub fn write_image(path: impl AsRef<Path>, image: &RgbImage, info: &ImageInfo) -
             // 0.19 s instead of 0.24 s at the same 37.2 MB, the specular image in 0.05 s instead of 0.09 s
             // at 9.3 MB instead of 9.2. The pixels are the same either way.
             dynamic.write_with_encoder(PngEncoder::new_with_quality(
-                &mut out,
+                &mut *out,
                 CompressionType::Fast,
                 FilterType::Avg,
             ))
         }
         FileFormat::Jpeg => dynamic.write_with_encoder(
-            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, JPEG_QUALITY),
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut *out, JPEG_QUALITY),
         ),
         FileFormat::Tiff => {
-            dynamic.write_with_encoder(image::codecs::tiff::TiffEncoder::new(&mut out))
+            use image::ImageEncoder;
+            let mut encoder = image::codecs::tiff::TiffEncoder::new(&mut *out);
+            if let Some(icc) = tiff_icc {
+                encoder
+                    .set_icc_profile(icc.to_vec())
+                    .map_err(|e| Error::image(path, e.to_string()))?;
+            }
+            dynamic.write_with_encoder(encoder)
         }
-        FileFormat::Exr => unreachable!("EXR returned above"),
+        FileFormat::Exr => unreachable!("encodable_info refuses EXR"),
     };
-    written.map_err(|e| image_error(path, e))?;
-    out.flush().map_err(|e| Error::io(path, e))
+    written.map_err(|e| image_error(path, e))
 }
 
 /// Writes `image` as a linear 32-bit float RGB OpenEXR file (run-length compression, lossless).

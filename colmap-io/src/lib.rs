@@ -2,7 +2,12 @@
 //!
 //! Owns: camera models (ids, parameters, projection with distortion), the sparse model in text and binary
 //! (COLMAP 3.8 through 4.x, with `rigs` and `frames`), `database.db` in both schemas, PLY meshes, image files
-//! and the sRGB transfer, and the discovery of a workspace's layout.
+//! (with the photographs' metadata carried from input to output) and the sRGB transfer, and the discovery of a
+//! workspace's layout.
+//!
+//! Crates for the containers: `image` and `exr` for pixels; `img-parts` for the metadata of JPEG (APPn segments)
+//! and PNG (chunks), because it reads and writes them as the bytes they are without decoding anything, is
+//! maintained and small, and needs no system library; `tiff` (the one `image` builds on) for TIFF tags.
 //!
 //! Never does: any of the highlight-removal maths (that is `hlr-solver`), any command-line handling (that is
 //! `hlr-stage`), or any write into a folder the caller did not name.
@@ -13,6 +18,7 @@ pub mod error;
 mod exr_rle;
 pub mod image_file;
 pub mod mesh;
+pub mod metadata;
 #[cfg(test)]
 #[allow(clippy::unwrap_used)] // tests may unwrap
 mod mutation;
@@ -34,6 +40,7 @@ pub use image_file::{
     StoredImage,
 };
 pub use mesh::{read_ply, write_ply, Mesh, MeshDefects};
+pub use metadata::{read_metadata, write_image_with_metadata, ImageMetadata};
 pub use pose::Rigid3;
 pub use sparse::{
     detect_format, detect_text_dialect, read_binary, read_reconstruction, read_text, write_binary,

@@ -58,6 +58,17 @@ pub fn inspect_workspace(ws: &Workspace) -> Result<Value> {
         "frames": rec.frames.as_ref().map(|f| f.len()),
         "database": database,
         "mesh": mesh,
+        "reconstructions": ws.reconstructions.iter().map(|r| json!({
+            "index": r.index,
+            "sparse": r.sparse,
+            "dense": r.dense,
+            "registered_images": r.registered_images,
+            "mesh": r.mesh,
+            "used": r.sparse.as_deref() == Some(ws.sparse_dir.as_path())
+                || (r.dense.is_some() && r.dense == ws.dense_dir),
+            "description": r.describe(&ws.root),
+        })).collect::<Vec<_>>(),
+        "choice": ws.choice,
     }))
 }
 
@@ -210,6 +221,25 @@ fn summary_from_report(r: &Value) -> String {
                 m["has_colors"]
             );
         }
+    }
+    if let Some(list) = r["reconstructions"].as_array().filter(|l| l.len() > 1) {
+        let _ = writeln!(s, "found       {} reconstructions:", list.len());
+        for rec in list {
+            let _ = writeln!(
+                s,
+                "  {} {}",
+                if rec["used"].as_bool() == Some(true) {
+                    "*"
+                } else {
+                    " "
+                },
+                rec["description"].as_str().unwrap_or("?")
+            );
+        }
+        let _ = writeln!(
+            s,
+            "  (* used: the most registered images; pass --sparse, --images and --mesh for another)"
+        );
     }
     s
 }

@@ -12,8 +12,9 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use colmap_io::{
-    read_image_header, read_image_stored, read_ply, read_reconstruction, write_exr, write_image,
-    write_ply, Encoding, ImageInfo, Layout, Mesh, Reconstruction, RgbImage, StoredImage, Workspace,
+    read_image_header, read_image_stored, read_metadata, read_ply, read_reconstruction, write_exr,
+    write_image_with_metadata, write_ply, Encoding, ImageInfo, ImageMetadata, Layout, Mesh,
+    Reconstruction, RgbImage, StoredImage, Workspace,
 };
 use hlr_solver::image_slot::ImageSlot;
 use hlr_solver::model::ReflectionModel;
@@ -42,6 +43,8 @@ struct LoadedView {
     image: ImageSlot,
     /// How the file was stored, to write the output the same way.
     info: ImageInfo,
+    /// The file's metadata (EXIF, ICC, XMP, text chunks, ...), carried into every image made from it.
+    metadata: ImageMetadata,
 }
 
 /// Runs `hlr run`.
@@ -60,6 +63,9 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
         );
     }
     let ws = Workspace::discover(&args.ws.workspace, &args.ws.overrides())?;
+    if let Some(choice) = &ws.choice {
+        tracing::info!("{choice}");
+    }
     let (rec, format) = read_reconstruction(&ws.sparse_dir)?;
     let method = args.method.baseline();
     let light = crate::single_image::light_chroma_from_arg(&args.light_chroma)?;
@@ -139,7 +145,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             .map(|(j, vs)| {
                 let input = views[j].image.get().map_err(anyhow::Error::msg)?;
                 let view = (j, view_name(j), &*input);
-                write_view(&out, images_rel, view, &views[j].info, vs, chroma)
+                write_view(&out, images_rel, view, &views[j], vs, chroma)
             })
             .collect::<Result<Vec<_>>>()?;
         Ok(Separation {
@@ -173,7 +179,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
                             )?;
                         }
                         let view = (j, view_name(j), &*input);
-                        write_view(&out, images_rel, view, &views[j].info, vs, chroma)
+                        write_view(&out, images_rel, view, &views[j], vs, chroma)
                     });
                 views_write_s += t.elapsed().as_secs_f64();
                 match done {
@@ -452,12 +458,63 @@ fn load_views(
                     .map(|(image, _)| image)
                     .map_err(|e| format!("reading the image: {e}"))
             });
+            // A container whose metadata cannot be parsed costs only its metadata (the pixels' decode, later,
+            // is what decides whether the file is usable).
+            let metadata = read_metadata(&path).unwrap_or_else(|e| {
+                tracing::warn!("{e}: the outputs made from it carry no metadata");
+                ImageMetadata::default()
+            });
             bar.inc(1);
-            Ok(LoadedView { image_index: i, image, info })
+            Ok(LoadedView { image_index: i, image, info, metadata })
         })
         .collect::<Result<Vec<_>>>()?;
     bar.finish_and_clear();
+    report_metadata(&views);
     Ok(views)
+}
+
+/// Says once per run what of the inputs' metadata the outputs keep and what their format cannot keep.
+fn report_metadata(views: &[LoadedView]) {
+    let mut carried: Vec<&str> = Vec::new();
+    let mut lost: Vec<(&str, usize)> = Vec::new();
+    for v in views {
+        for c in v.metadata.carried() {
+            if !carried.contains(&c.as_str()) {
+                carried.push(c);
+            }
+        }
+        for n in v.metadata.not_carried() {
+            match lost.iter_mut().find(|(name, _)| *name == n.as_str()) {
+                Some((_, count)) => *count += 1,
+                None => lost.push((n, 1)),
+            }
+        }
+    }
+    if !carried.is_empty() {
+        tracing::info!(
+            "the outputs keep the inputs' metadata: {}",
+            carried.join(", ")
+        );
+    }
+    if !lost.is_empty() {
+        let format = views
+            .iter()
+            .find(|v| !v.metadata.not_carried().is_empty())
+            .map_or("the", |v| match v.info.format {
+                colmap_io::FileFormat::Tiff => "TIFF",
+                colmap_io::FileFormat::Jpeg => "JPEG",
+                colmap_io::FileFormat::Png => "PNG",
+                colmap_io::FileFormat::Exr => "EXR",
+            });
+        let list: Vec<String> = lost
+            .iter()
+            .map(|(name, n)| format!("{name} ({n} of {} images)", views.len()))
+            .collect();
+        tracing::warn!(
+            "metadata the {format} outputs cannot carry as hlr writes them, left out: {}",
+            list.join(", ")
+        );
+    }
 }
 
 /// The solver's settings from the flags. The saturation level is "0.98 of full scale" of the stored values,
@@ -517,7 +574,7 @@ fn rgb_image(width: u32, height: u32, data: Vec<f32>) -> RgbImage {
 }
 
 /// Writes view `name`'s images into the partial output: the highlight-free image under `images_rel` as the input
-/// was stored (`info`), and under `hlr/` the specular image and the linear EXR of the specular and the
+/// was stored (`loaded.info`, with the input's metadata), and under `hlr/` the specular image (with it too) and the linear EXR of the specular and the
 /// diffuse (two at a time), and the report page's thumbnails of view `index` (`input` is its image as
 /// stored). Takes the view's images by value (they move into the files' buffers) and returns what stays of it.
 ///
@@ -528,11 +585,12 @@ fn write_view(
     out: &AtomicOutput,
     images_rel: &str,
     (index, name, input): (usize, &str, &StoredImage),
-    info: &ImageInfo,
+    loaded: &LoadedView,
     vs: ViewSeparation,
     chroma: [f64; 3],
 ) -> Result<ViewCounts> {
     let counts = vs.counts();
+    let (info, metadata) = (&loaded.info, &loaded.metadata);
     let (w, h) = (vs.width, vs.height);
     let ViewSeparation {
         specular,
@@ -568,7 +626,12 @@ fn write_view(
         || -> Result<()> {
             let t0 = std::time::Instant::now();
             let clean = rgb_image(w, h, highlight_free);
-            write_image(out.file(&format!("{images_rel}/{name}"))?, &clean, info)?;
+            write_image_with_metadata(
+                out.file(&format!("{images_rel}/{name}"))?,
+                &clean,
+                info,
+                metadata,
+            )?;
             let t1 = std::time::Instant::now();
             thumbnail(ViewThumbnail::Input(input));
             thumbnail(ViewThumbnail::Clean(&clean));
@@ -582,7 +645,12 @@ fn write_view(
         },
         || -> Result<()> {
             let t0 = std::time::Instant::now();
-            write_image(out.file(&format!("hlr/specular/{name}"))?, &spec, info)?;
+            write_image_with_metadata(
+                out.file(&format!("hlr/specular/{name}"))?,
+                &spec,
+                info,
+                metadata,
+            )?;
             let t1 = std::time::Instant::now();
             thumbnail(ViewThumbnail::Specular(&spec));
             write_exr(out.file(&format!("hlr/specular-linear/{name}.exr"))?, &spec)?;
