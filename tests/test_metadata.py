@@ -164,7 +164,7 @@ def test_jpeg_exif_icc_xmp_and_iptc_are_kept_byte_for_byte(jpeg_run):
                 assert exif[ExifTags.Base.Orientation] == 6 and exif[ExifTags.Base.Make] == "hlr"
                 assert exif.get_ifd(ExifTags.IFD.Exif)[ExifTags.Base.FocalLengthIn35mmFilm] == 28
                 assert im.size == (160, 120), "pixels are written as stored, not rotated"
-    assert "keep the inputs' metadata: EXIF, ICC profile, XMP, IPTC" in log
+    assert "keep the inputs' metadata: JFIF, EXIF, ICC profile, XMP, IPTC\n" in log
 
 
 def test_png_colour_and_text_chunks_are_kept_where_they_were(hlr, tmp_path):
@@ -179,10 +179,14 @@ def test_png_colour_and_text_chunks_are_kept_where_they_were(hlr, tmp_path):
         info.add_text("Author", "hlr test")
         info.add_text("Description", "a compressed text chunk " * 4, zip=True)
         info.add_itxt("Title", "an international text chunk", lang="en", tkey="Title")
-        info.add(b"tEXt", b"Comment\x00after the image data", after_idat=True)
-        Image.fromarray(textured(rng, 96, 64)).save(ws / "images" / name, "PNG", pnginfo=info, dpi=(300, 300),
-                                                    icc_profile=icc_profile()[:588],
-                                                    exif=Image.Exif().tobytes())
+        path = ws / "images" / name
+        Image.fromarray(textured(rng, 96, 64)).save(path, "PNG", pnginfo=info, dpi=(300, 300),
+                                                    icc_profile=icc_profile()[:588], exif=Image.Exif().tobytes())
+        # A text chunk after the image data, before IEND (the last 12 bytes).
+        data = path.read_bytes()
+        body = b"Comment\x00after the image data"
+        chunk = struct.pack(">I", len(body)) + b"tEXt" + body + struct.pack(">I", zlib.crc32(b"tEXt" + body))
+        path.write_bytes(data[:-12] + chunk + data[-12:])
     write_model(ws, names, 96, 64)
     out = tmp_path / "out"
     run_hlr(hlr, "run", "--workspace", ws, "--out", out, "--method", "shen2013")
