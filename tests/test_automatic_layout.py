@@ -29,6 +29,7 @@ def auto_ws(hlr, tmp_path_factory):
     moved = root / "mesh.ply"
     shutil.move(mesh, moved)
     shutil.rmtree(ws / "dense")
+    (ws / "dense").mkdir()  # COLMAP 3.8 makes only the last folder of an output path
     colmap("image_undistorter", "--image_path", ws / "images", "--input_path", ws / "sparse/0",
            "--output_path", ws / "dense/0")
     shutil.move(moved, ws / "dense/0/meshed-poisson.ply")
@@ -53,12 +54,18 @@ def test_inspect_lists_every_pair_and_says_which_it_used(hlr, auto_ws, tmp_path)
     shutil.copytree(auto_ws, ws)
     # A second, smaller model (as the mapper leaves when it splits a scene): sparse/1 with dense/1, no mesh.
     rec = pycolmap.Reconstruction(str(ws / "sparse/0"))
-    keep = sorted(rec.images)[:2]
-    for image_id in sorted(rec.images)[2:]:
-        rec.deregister_image(image_id)
+    txt = tmp_path / "txt"
+    txt.mkdir()
+    colmap("model_converter", "--input_path", ws / "sparse/0", "--output_path", txt, "--output_type", "TXT")
+    lines = (txt / "images.txt").read_text().splitlines()
+    entries = [line for line in lines if not line.startswith("#")]
+    keep = entries[0:4:2]  # the first two images (each entry is a pose line and a points2D line)
     (ws / "sparse/1").mkdir()
-    rec.write(str(ws / "sparse/1"))
-    assert struct.unpack("<Q", (ws / "sparse/1/images.bin").read_bytes()[:8])[0] == len(keep)
+    shutil.copy(txt / "cameras.txt", ws / "sparse/1/cameras.txt")
+    (ws / "sparse/1/images.txt").write_text(
+        f"# Image list\n# Number of images: {len(keep)}, mean observations per image: 0\n"
+        + "".join(f"{line}\n\n" for line in keep))
+    (ws / "sparse/1/points3D.txt").write_text("# 3D point list\n")
     colmap("image_undistorter", "--image_path", ws / "images", "--input_path", ws / "sparse/1",
            "--output_path", ws / "dense/1")
     rep = hlr_json(hlr, "inspect", "--workspace", ws, "--json")
@@ -82,12 +89,19 @@ def test_inspect_lists_every_pair_and_says_which_it_used(hlr, auto_ws, tmp_path)
     assert not (tmp_path / "O").exists()
 
 
-def test_inspect_error_is_on_a_line_of_its_own(hlr, auto_ws, tmp_path):
-    """A failing `hlr inspect` (here a mesh that is not a PLY) writes its error on its own line, after whatever
-    it printed."""
+def test_inspect_says_why_there_is_no_mesh_on_a_line_of_its_own(hlr, auto_ws, tmp_path):
+    """`mesh        none` stands alone, the reason and the COLMAP command on the next line; a failing `hlr
+    inspect` (a mesh that is not a PLY) writes its error on a line of its own."""
     ws = tmp_path / "W"
     shutil.copytree(auto_ws, ws)
-    (ws / "dense/0/meshed-poisson.ply").write_bytes(b"not a mesh")
+    mesh = ws / "dense/0/meshed-poisson.ply"
+    mesh.unlink()
+    lines = run_hlr(hlr, "inspect", "--workspace", ws).stdout.splitlines()
+    at = lines.index("mesh        none")
+    assert "no mesh found" in lines[at + 1] and "colmap poisson_mesher" in lines[at + 1], lines
+    assert str(ws / "dense/0") in lines[at + 1]
+    assert hlr_json(hlr, "inspect", "--workspace", ws, "--json")["mesh_missing"] == lines[at + 1].strip()
+    mesh.write_bytes(b"not a mesh")
     p = run_hlr(hlr, "inspect", "--workspace", ws, check=False)
     assert p.returncode != 0
     lines = (p.stdout + p.stderr).splitlines()

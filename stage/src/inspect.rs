@@ -21,6 +21,7 @@ pub fn run(args: &InspectArgs, quiet: bool) -> Result<()> {
     } else if !quiet {
         print!("{}", summary_from_report(&report));
     }
+    std::io::Write::flush(&mut std::io::stdout()).context("writing the summary")?;
     Ok(())
 }
 
@@ -58,6 +59,7 @@ pub fn inspect_workspace(ws: &Workspace) -> Result<Value> {
         "frames": rec.frames.as_ref().map(|f| f.len()),
         "database": database,
         "mesh": mesh,
+        "mesh_missing": ws.mesh.is_none().then(|| ws.missing_mesh_error().to_string()),
         "reconstructions": ws.reconstructions.iter().map(|r| json!({
             "index": r.index,
             "sparse": r.sparse,
@@ -209,6 +211,10 @@ fn summary_from_report(r: &Value) -> String {
     match &r["mesh"] {
         Value::Null => {
             let _ = writeln!(s, "mesh        none");
+            // Why, and the COLMAP command that makes one, on a line of its own.
+            if let Some(why) = r["mesh_missing"].as_str() {
+                let _ = writeln!(s, "            {why}");
+            }
         }
         m => {
             let _ = writeln!(

@@ -27,6 +27,8 @@ fn main() -> std::process::ExitCode {
     match dispatch(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
+            // Whatever went to stdout first ends its line before the error gets one of its own.
+            let _ = std::io::Write::flush(&mut std::io::stdout());
             eprintln!("error: {e:#}");
             std::process::ExitCode::FAILURE
         }
