@@ -125,13 +125,21 @@ else
     || die "mapper built no model from $n_images photographs (no good initial pair; see $LOG): more overlap or texture is needed"
   mv "$ws/sparse.partial" "$ws/sparse"
 fi
-# The largest model (by its images file), as hlr chooses.
-model="" best=-1
+# The model with the most registered images (the count at the head of images.bin, or the "# Number of images:"
+# line of images.txt; ties to the lowest number), as hlr chooses.
+model="" best=-1 best_index=-1
 for d in "$ws"/sparse/*/; do
-  d=${d%/}
-  for f in "$d/images.bin" "$d/images.txt"; do
-    if [ -f "$f" ] && [ "$(stat -c %s "$f")" -gt "$best" ]; then best=$(stat -c %s "$f"); model=$d; fi
-  done
+  d=${d%/} n="" index=${d##*/}
+  [[ $index =~ ^[0-9]+$ ]] || continue
+  if [ -f "$d/images.bin" ]; then
+    n=$(od -An -t u8 -N 8 "$d/images.bin" | tr -d ' ')
+  elif [ -f "$d/images.txt" ]; then
+    n=$(sed -n 's/^# Number of images: *\([0-9]*\).*/\1/p' "$d/images.txt" | head -n 1)
+  fi
+  [ -n "$n" ] || continue
+  if [ "$n" -gt "$best" ] || { [ "$n" -eq "$best" ] && [ "$index" -lt "$best_index" ]; }; then
+    best=$n best_index=$index model=$d
+  fi
 done
 [ -n "$model" ] || die "no sparse model in $ws/sparse"
 
