@@ -257,3 +257,40 @@ def test_colmap_takes_the_same_focal_prior_from_cleaned_bundler_et(bundler_run, 
     for name in names:
         assert before[name].endswith("(Prior)"), before[name]
         assert after[name] == before[name], name
+
+
+def test_dense_layout_images_keep_the_metadata_too(hlr, jpeg_run, tmp_path):
+    """An undistorted dense folder (`images/`, `sparse/`, `stereo/`) goes to `O/dense/images` with its JPEGs'
+    segments unchanged."""
+    ws, _, names, _, _ = jpeg_run
+    dense = tmp_path / "dense"
+    shutil.copytree(ws / "images", dense / "images")
+    shutil.copytree(ws / "sparse/0", dense / "sparse")
+    (dense / "stereo").mkdir()
+    out = tmp_path / "out"
+    run_hlr(hlr, "run", "--workspace", dense, "--out", out, "--method", "shen2013")
+    for name in names:
+        want = jpeg_metadata_segments((dense / "images" / name).read_bytes())
+        for folder in ("dense/images", "hlr/specular"):
+            assert jpeg_metadata_segments((out / folder / name).read_bytes()) == want, f"{folder}/{name}"
+
+
+def test_tiff_keeps_its_icc_profile_and_the_run_says_once_what_it_cannot_keep(hlr, tmp_path):
+    ws = tmp_path / "ws"
+    (ws / "images").mkdir(parents=True)
+    rng = np.random.default_rng(2)
+    names = ["a.tif", "b.tif"]
+    icc = icc_profile()[:588]
+    for name in names:
+        Image.fromarray(textured(rng, 64, 48)).save(
+            ws / "images" / name, "TIFF", icc_profile=icc,
+            tiffinfo={ExifTags.Base.Make: "hlr", ExifTags.Base.Orientation: 6})
+    write_model(ws, names, 64, 48)
+    out = tmp_path / "out"
+    p = run_hlr(hlr, "run", "--workspace", ws, "--out", out, "--method", "shen2013")
+    warnings = [line for line in p.stderr.splitlines() if "cannot carry" in line]
+    assert len(warnings) == 1, p.stderr
+    assert "TIFF" in warnings[0] and "Make (2 of 2 images)" in warnings[0] and "Orientation" in warnings[0]
+    for name in names:
+        with Image.open(out / "images" / name) as im:
+            assert im.info["icc_profile"] == icc
