@@ -106,18 +106,21 @@ def insert_segments(jpeg: bytes, segments: list[tuple[int, bytes]]) -> bytes:
 
 
 def focal_lengths(log: str) -> dict[str, str]:
-    """Image name -> the `Focal Length:` value COLMAP 3.8's feature_extractor printed for it."""
+    """Image name -> the `Focal Length:` value COLMAP 3.8's feature_extractor printed for it, after the
+    `Dimensions:` it read (COLMAP reads the pixels as stored: an EXIF orientation does not swap them)."""
     names = re.findall(r"Name:\s+(\S+)", log)
+    dims = re.findall(r"Dimensions:\s+(.+)", log)
     focals = re.findall(r"Focal Length:\s+(.+)", log)
-    assert len(names) == len(focals) > 0, log[-2000:]
-    return dict(zip(names, (f.strip() for f in focals)))
+    assert len(names) == len(dims) == len(focals) > 0, log[-2000:]
+    return {n: f"{d.strip()}, {f.strip()}" for n, d, f in zip(names, dims, focals)}
 
 
 def extract(images: Path, work: Path) -> dict[str, str]:
     work.mkdir(parents=True, exist_ok=True)
     log = colmap("feature_extractor", "--database_path", work / "db.db", "--image_path", images,
                  "--ImageReader.camera_model", "SIMPLE_RADIAL", "--SiftExtraction.use_gpu", 0,
-                 "--SiftExtraction.num_threads", 2, "--SiftExtraction.max_num_features", 500)
+                 "--SiftExtraction.num_threads", 2, "--SiftExtraction.max_num_features", 500,
+                 "--SiftExtraction.max_image_size", 200)  # the prior is taken before any downscaling
     return focal_lengths(log)
 
 
@@ -213,8 +216,11 @@ def test_colmap_takes_the_same_focal_prior_from_the_cleaned_jpegs(jpeg_run, tmp_
     for name in names:
         assert before[name].endswith("(Prior)"), before[name]
         assert after[name] == before[name]
-    # 28 mm in 35 mm terms on the 160-pixel side: 28 / 35 * 160 = 128 px (COLMAP 3.8's rule).
-    assert float(before[names[0]].split("px")[0]) == pytest.approx(128.0)
+    # Stored 160 x 120 with orientation 6, read as stored; 28 mm in 35 mm terms on the 160-pixel side:
+    # 28 / 35 * 160 = 128 px (COLMAP 3.8's rule).
+    dims, focal = before[names[0]].split(", ")
+    assert dims == "160 x 120"
+    assert float(focal.split("px")[0]) == pytest.approx(128.0)
 
 
 @pytest.fixture(scope="module")
