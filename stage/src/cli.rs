@@ -164,13 +164,15 @@ pub struct WorkspaceArgs {
     /// The COLMAP workspace (project folder, or a dense folder from image_undistorter).
     #[arg(long, visible_alias = "workspace_path", value_name = "DIR")]
     pub workspace: PathBuf,
-    /// The sparse model folder (default: the largest of W/sparse/N, or W/dense/sparse for the dense layout).
+    /// The sparse model folder (default: the W/sparse/N with the most registered images, or the dense folder's
+    /// sparse/ for the dense layout).
     #[arg(long, visible_alias = "input_path", value_name = "DIR")]
     pub sparse: Option<PathBuf>,
     /// The image folder (default: W/images, or W/dense/images for the dense layout).
     #[arg(long, visible_alias = "image_path", value_name = "DIR")]
     pub images: Option<PathBuf>,
-    /// The mesh (default: the newest of W/dense/meshed-poisson.ply and W/dense/meshed-delaunay.ply).
+    /// The mesh (default: the newest of meshed-poisson.ply and meshed-delaunay.ply in the model's dense folder:
+    /// W/dense/N for W/sparse/N, as automatic_reconstructor lays them, else W/dense).
     #[arg(long, visible_alias = "mesh_path", value_name = "PLY")]
     pub mesh: Option<PathBuf>,
     /// The COLMAP database (default: W/database.db where it exists).
