@@ -701,7 +701,7 @@ fn write_confidence(
         channels: 1,
         encoding: Encoding::Linear,
     };
-    write_image(
+    colmap_io::write_image(
         out.file(&format!("hlr/confidence/{name}.png"))?,
         &grey,
         &info,

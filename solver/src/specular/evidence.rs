@@ -455,6 +455,114 @@ mod tests {
         }
     }
 
+    use crate::samples::SampleColours;
+    use crate::test_scene::{problem_with_random_images, Rng};
+
+    /// One view of 96 × 96 px of a textured sphere: its samples with colours `colour(vertex diffuse, pixel)`,
+    /// and the per-vertex diffuse (random texture, values 0.1-0.7).
+    fn textured_view(colour: impl Fn([f32; 3], u32) -> [f32; 3]) -> (ViewSamples, Vec<[f32; 3]>) {
+        let problem = problem_with_random_images(7, 3, 1, 96);
+        let mut rng = Rng::new(11);
+        let diffuse: Vec<[f32; 3]> = (0..problem.vertex_count())
+            .map(|_| [0, 1, 2].map(|_| rng.range(0.1, 0.7) as f32))
+            .collect();
+        let mut view = problem.views[0].clone();
+        let colours = (0..view.len())
+            .map(|s| {
+                let d = render3_at(view.vertex_ids(s), view.bary[s], &diffuse).map(|x| x as f32);
+                colour(d, view.pixel[s])
+            })
+            .collect();
+        view.colours = SampleColours::Linear(colours);
+        (view, diffuse)
+    }
+
+    const WHITE: [f64; 3] = [0.577_350_3; 3];
+
+    #[test]
+    fn a_view_photographed_brighter_has_its_gains_and_no_evidence() {
+        let gains = [1.5f32, 1.2, 0.8];
+        let mut rng = Rng::new(3);
+        let noise: Vec<f32> = (0..96 * 96 * 3)
+            .map(|_| rng.range(-0.004, 0.004) as f32)
+            .collect();
+        let (view, diffuse) =
+            textured_view(|d, p| [0, 1, 2].map(|c| d[c] * gains[c] + noise[3 * p as usize + c]));
+        let found = view_gains(&view, &diffuse);
+        for c in 0..3 {
+            assert!((found[c] - gains[c]).abs() < 0.01 * gains[c], "{found:?}");
+        }
+        // The cross-view cue would call the brighter channels' excess specular: the evidence removes none.
+        let cross = vec![0.2f32; view.len()];
+        let ev = evidence_from_view(&view, &diffuse, WHITE, &EvidenceSettings::default());
+        let gated = ev.gated(&cross);
+        let removed: f32 = gated.iter().sum::<f32>() / view.len() as f32;
+        assert!(removed < 0.002, "mean removed {removed}");
+        // Without the test the whole 0.2 would go.
+        assert!(cross.iter().all(|&g| g == 0.2));
+    }
+
+    #[test]
+    fn a_highlight_on_texture_is_evidence_and_texture_is_not() {
+        // A highlight of 0.3 along C over a disc of 8 px radius about (48, 48).
+        let in_disc = |p: u32| {
+            let (x, y) = ((p % 96) as f32 - 48.0, (p / 96) as f32 - 48.0);
+            x * x + y * y < 64.0
+        };
+        let c = WHITE.map(|x| x as f32);
+        let (view, diffuse) = textured_view(|d, p| {
+            let h = if in_disc(p) { 0.3 } else { 0.0 };
+            [0, 1, 2].map(|k| d[k] + h * c[k])
+        });
+        let cross: Vec<f32> = (0..view.len())
+            .map(|s| if in_disc(view.pixel[s]) { 0.3 } else { 0.05 })
+            .collect();
+        let ev = evidence_from_view(&view, &diffuse, WHITE, &EvidenceSettings::default());
+        let gated = ev.gated(&cross);
+        let (mut inside, mut n_in, mut outside, mut n_out) = (0.0, 0, 0.0, 0);
+        for s in 0..view.len() {
+            if in_disc(view.pixel[s]) {
+                inside += gated[s];
+                n_in += 1;
+            } else {
+                outside += gated[s];
+                n_out += 1;
+            }
+        }
+        assert!(n_in > 100 && n_out > 1000, "{n_in} {n_out}");
+        // Most of the highlight is kept (its rim loses to the brighter texture a pixel or two away).
+        assert!(
+            inside / n_in as f32 > 0.2,
+            "inside {}",
+            inside / n_in as f32
+        );
+        // The cross-view cue's 0.05 on the textured surface has no evidence and goes.
+        assert!(
+            outside / (n_out as f32) < 0.005,
+            "outside {}",
+            outside / n_out as f32
+        );
+    }
+
+    #[test]
+    fn texture_misregistered_by_a_pixel_is_not_a_highlight() {
+        // The photograph's texture is the diffuse one pixel to the left: the mesh misregisters it.
+        let (view0, diffuse) = textured_view(|d, _| d);
+        let mut at = vec![None; 96 * 96];
+        for s in 0..view0.len() {
+            at[view0.pixel[s] as usize] = Some(view0.rgb(s));
+        }
+        let (view, _) = textured_view(|d, p| at[(p as usize).saturating_sub(1)].unwrap_or(d));
+        let cross = vec![0.3f32; view.len()];
+        let settings = EvidenceSettings {
+            radius_px: Some(2.0),
+            ..Default::default()
+        };
+        let gated = evidence_from_view(&view, &diffuse, WHITE, &settings).gated(&cross);
+        let mean = gated.iter().sum::<f32>() / view.len() as f32;
+        assert!(mean < 0.01, "mean removed {mean}");
+    }
+
     #[test]
     fn the_median_of_an_odd_set_is_its_middle() {
         assert_eq!(median(&mut [3.0, 1.0, 2.0]), Some(2.0));
