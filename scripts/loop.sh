@@ -75,11 +75,23 @@ mkdir -p "$loop"
 loop=$(cd "$loop" && pwd)
 json_get() { "$PY" "$HERE/hlr_loop.py" get "$1" "$2"; }
 
-# One loop at a time per loop folder.
-if command -v flock >/dev/null 2>&1; then
-  exec 9>"$loop/.lock"
-  flock -n 9 || die "another loop.sh is running on $loop"
+# One loop at a time per loop folder: flock(1) on L/.lock, the kernel's lock, held by this script and every
+# command it starts (they inherit it) and released when the last of them ends, a SIGKILL included; the holder
+# writes its pid and start time in it, and a second loop on L stops at once naming them. Each round's hlr run
+# takes its own lock too (round_N.partial/clean.lock), as every hlr run does.
+command -v flock >/dev/null 2>&1 || die "flock (util-linux) not found: loop.sh needs it to keep a second loop off $loop"
+exec 9<>"$loop/.lock"
+if ! flock -n 9; then
+  holder=""
+  for _ in 1 2 3 4 5; do
+    holder=$(head -n 1 "$loop/.lock" 2>/dev/null || true)
+    [ -n "$holder" ] && break
+    sleep 0.05
+  done
+  die "another loop.sh is running on $loop (${holder:-it has not yet written its pid}; lock file $loop/.lock): wait for it to end, or stop it"
 fi
+: >"$loop/.lock"
+printf 'loop.sh, pid %s, started %s\n' "$$" "$(date -u +%Y-%m-%dT%H:%M:%SZ)" >&9
 LOG=$loop/loop.log
 
 # --- what W holds, as hlr reads it ---------------------------------------------------------------------

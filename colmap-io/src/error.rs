@@ -31,6 +31,14 @@ pub enum Error {
         #[source]
         source: rusqlite::Error,
     },
+    /// An image file is truncated or corrupt (found by [`crate::image_integrity::check_image_integrity`]).
+    #[error("{}: damaged image: {what}", path.display())]
+    Damaged {
+        /// The image file.
+        path: PathBuf,
+        /// What is wrong with it.
+        what: String,
+    },
     /// An image file could not be decoded or encoded.
     #[error("{}: image: {msg}", path.display())]
     Image {
@@ -79,6 +87,7 @@ impl Error {
             Error::Io { path, .. }
             | Error::Format { path, .. }
             | Error::Database { path, .. }
+            | Error::Damaged { path, .. }
             | Error::Image { path, .. } => path,
         }
     }

@@ -12,6 +12,7 @@ pub mod database;
 pub mod error;
 mod exr_rle;
 pub mod image_file;
+pub mod image_integrity;
 pub mod mesh;
 #[cfg(test)]
 #[allow(clippy::unwrap_used)] // tests may unwrap
@@ -33,6 +34,7 @@ pub use image_file::{
     read_image_stored, write_exr, write_image, Encoding, FileFormat, ImageInfo, RgbImage,
     StoredImage,
 };
+pub use image_integrity::check_image_integrity;
 pub use mesh::{read_ply, write_ply, Mesh, MeshDefects};
 pub use pose::Rigid3;
 pub use sparse::{

@@ -226,12 +226,17 @@ pub struct RunArgs {
     /// Where the workspace is.
     #[command(flatten)]
     pub ws: WorkspaceArgs,
-    /// The output workspace to create (written as OUT.partial, then renamed).
+    /// The output workspace to create (written as OUT.partial, then renamed; OUT.lock beside it is held while
+    /// the run lasts, and a second command on OUT stops at once naming this one).
     #[arg(long, visible_alias = "output_path", value_name = "DIR")]
     pub out: PathBuf,
-    /// Replace an existing output folder.
+    /// Replace an existing output folder (in one rename: OUT is always the old output or the new one).
     #[arg(long)]
     pub overwrite: bool,
+    /// A damaged input image (truncated, or corrupt data) is copied through unchanged to the output, left out
+    /// of the separation and listed in the summary and the report, instead of failing the run.
+    #[arg(long)]
+    pub skip_bad_images: bool,
     /// `mirror`: stage 1 only; `dichromatic`: stage 1 then stage 2 (the paper).
     #[arg(long, value_enum, default_value_t = ModelArg::Dichromatic)]
     pub model: ModelArg,

@@ -10,6 +10,7 @@ mod convert;
 mod eval;
 mod inspect;
 mod output;
+mod output_lock;
 mod report;
 mod run;
 mod single_image;

@@ -1,19 +1,42 @@
-//! Output that appears whole or not at all, and never outside its folder.
+//! Output that appears whole or not at all, from one writer at a time, and never outside its folder.
 //!
-//! Everything is written into `O.partial` beside the final folder `O`; only when the run has written every file is
-//! `O.partial` renamed to `O` (one `rename`, atomic on one file system). A run that fails removes its `O.partial`;
-//! a run that is killed leaves it, and the next run removes it before starting. Paths inside the output come from
-//! image names in the model, so each one is checked to stay inside the output folder.
+//! Everything is written into `O.partial` beside the final folder `O`, under the output's lock
+//! ([`crate::output_lock`], held from before `O.partial` is made until after it is renamed); only when the run
+//! has written every file is `O.partial` renamed to `O` (one `rename`, atomic on one file system). An existing
+//! `O` (`--overwrite`) is swapped with `O.partial` in one `renameat2(RENAME_EXCHANGE)` on Linux, so `O` is at
+//! every instant either the old output or the new one, and the old one, now at `O.partial`, is removed after;
+//! where the exchange is not available (another system, a file system without it) the old `O` is moved to
+//! `O.replaced` first, and a run that finds `O.replaced` without `O` (the one instant between the two renames)
+//! puts it back. A run that fails removes its `O.partial`; a run that is killed leaves it, and the next run,
+//! once it holds the lock (so no live run is writing it), removes it before starting. Paths inside the output
+//! come from image names in the model, so each one is checked to stay inside the output folder.
 
 use std::path::{Component, Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+
+use crate::output_lock::OutputLock;
 
 /// A folder being written; see the module doc.
 pub struct AtomicOutput {
     final_dir: PathBuf,
     partial_dir: PathBuf,
     committed: bool,
+    /// The identity (device, inode) of `O.partial` as this run made it, to check that `O` is this run's once
+    /// renamed.
+    identity: Option<(u64, u64)>,
+    /// Held as long as the output is being written; dropped after `O.partial` is removed or renamed.
+    _lock: OutputLock,
+}
+
+/// Where the old `O` waits while it is replaced, where the two folders cannot be exchanged in one call.
+fn replaced_dir_of(final_dir: &Path) -> PathBuf {
+    let mut name = final_dir
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    name.push(".replaced");
+    final_dir.with_file_name(name)
 }
 
 /// The sibling folder a run writes into before its output is complete.
@@ -51,34 +74,60 @@ pub fn checked_relative(rel: &str) -> Result<&Path> {
 }
 
 impl AtomicOutput {
-    /// Starts writing `final_dir`. An existing `final_dir` is an error unless `overwrite`; a stale `.partial` from
-    /// a killed run is removed.
+    /// Starts writing `final_dir`, taking its lock (an error naming the other command where one holds it). An
+    /// existing `final_dir` is an error unless `overwrite`; a stale `.partial` from a killed run is removed.
     pub fn begin(final_dir: &Path, overwrite: bool) -> Result<AtomicOutput> {
+        Self::begin_locked(OutputLock::acquire(final_dir)?, final_dir, overwrite)
+    }
+
+    /// [`AtomicOutput::begin`] with the lock of `final_dir` already taken (`hlr run` takes it before it reads
+    /// anything, so that a second run stops at once).
+    pub fn begin_locked(
+        lock: OutputLock,
+        final_dir: &Path,
+        overwrite: bool,
+    ) -> Result<AtomicOutput> {
+        let replaced = replaced_dir_of(final_dir);
+        if replaced.exists() {
+            if final_dir.exists() {
+                tracing::info!(
+                    "removing {} left by an interrupted replacement",
+                    replaced.display()
+                );
+                remove_any(&replaced)?;
+            } else {
+                tracing::warn!(
+                    "putting back {} as {}: a replacement of it was interrupted",
+                    replaced.display(),
+                    final_dir.display()
+                );
+                rename_with_context(&replaced, final_dir)?;
+            }
+        }
         if final_dir.exists() && !overwrite {
             bail!(
                 "{}: output folder already exists (pass --overwrite to replace it)",
                 final_dir.display()
             );
         }
-        if let Some(parent) = final_dir.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent)
-                .with_context(|| format!("creating {}", parent.display()))?;
-        }
         let partial_dir = partial_dir_of(final_dir);
-        if partial_dir.exists() {
+        if partial_dir.symlink_metadata().is_ok() {
+            // We hold the lock: no live run is writing it.
             tracing::info!(
                 "removing {} left by an interrupted run",
                 partial_dir.display()
             );
-            std::fs::remove_dir_all(&partial_dir)
+            remove_any(&partial_dir)
                 .with_context(|| format!("removing the stale {}", partial_dir.display()))?;
         }
         std::fs::create_dir(&partial_dir)
             .with_context(|| format!("creating {}", partial_dir.display()))?;
         Ok(AtomicOutput {
             final_dir: final_dir.to_path_buf(),
+            identity: identity_of(&partial_dir),
             partial_dir,
             committed: false,
+            _lock: lock,
         })
     }
 
@@ -126,31 +175,104 @@ impl AtomicOutput {
         Ok(())
     }
 
-    /// Makes the output whole: renames `O.partial` to `O` (replacing an old `O` when overwriting).
+    /// Makes the output whole: renames `O.partial` to `O` (replacing an old `O` when overwriting, see the module
+    /// doc), and checks that what is at `O` then is this run's.
     pub fn commit(mut self) -> Result<PathBuf> {
         sync_dir(&self.partial_dir);
-        if self.final_dir.exists() {
-            let mut old_name = self
-                .final_dir
-                .file_name()
-                .map(|n| n.to_os_string())
-                .unwrap_or_default();
-            old_name.push(".old");
-            let old = self.final_dir.with_file_name(old_name);
-            if old.exists() {
-                std::fs::remove_dir_all(&old)
-                    .with_context(|| format!("removing {}", old.display()))?;
+        if self.final_dir.symlink_metadata().is_ok() {
+            if exchange(&self.partial_dir, &self.final_dir)? {
+                // The old output is now at O.partial.
+                self.committed = true;
+                if let Err(e) = remove_any(&self.partial_dir) {
+                    tracing::warn!(
+                        "the old output is left at {} (the next run removes it): {e:#}",
+                        self.partial_dir.display()
+                    );
+                }
+            } else {
+                let replaced = replaced_dir_of(&self.final_dir);
+                std::fs::rename(&self.final_dir, &replaced).with_context(|| {
+                    format!("moving the old {} aside", self.final_dir.display())
+                })?;
+                if let Err(e) = rename_with_context(&self.partial_dir, &self.final_dir) {
+                    // Put the old one back rather than leave no O.
+                    let _ = std::fs::rename(&replaced, &self.final_dir);
+                    return Err(e);
+                }
+                self.committed = true;
+                if let Err(e) = remove_any(&replaced) {
+                    tracing::warn!(
+                        "the old output is left at {} (the next run removes it): {e:#}",
+                        replaced.display()
+                    );
+                }
             }
-            std::fs::rename(&self.final_dir, &old)
-                .with_context(|| format!("moving the old {} aside", self.final_dir.display()))?;
-            rename_with_context(&self.partial_dir, &self.final_dir)?;
-            std::fs::remove_dir_all(&old).with_context(|| format!("removing {}", old.display()))?;
         } else {
             rename_with_context(&self.partial_dir, &self.final_dir)?;
+            self.committed = true;
         }
-        self.committed = true;
+        if let Some(ours) = self.identity {
+            if identity_of(&self.final_dir) != Some(ours) {
+                bail!(
+                    "{}: after the rename this folder is not this run's output (was it replaced by something other than hlr?)",
+                    self.final_dir.display()
+                );
+            }
+        }
+        if let Some(parent) = self.final_dir.parent() {
+            sync_dir(parent);
+        }
         Ok(self.final_dir.clone())
     }
+}
+
+/// Swaps `a` and `b` in one call where the system can (Linux `renameat2` with `RENAME_EXCHANGE`); `false` where
+/// it cannot (the caller then renames in two steps).
+#[cfg(target_os = "linux")]
+fn exchange(a: &Path, b: &Path) -> Result<bool> {
+    use rustix::fs::{renameat_with, RenameFlags, CWD};
+    match renameat_with(CWD, a, CWD, b, RenameFlags::EXCHANGE) {
+        Ok(()) => Ok(true),
+        Err(e)
+            if e == rustix::io::Errno::INVAL
+                || e == rustix::io::Errno::NOSYS
+                || e == rustix::io::Errno::NOTSUP =>
+        {
+            Ok(false)
+        }
+        Err(e) => Err(std::io::Error::from(e))
+            .with_context(|| format!("exchanging {} with {}", a.display(), b.display())),
+    }
+}
+
+/// Swaps `a` and `b` in one call where the system can; not on this system.
+#[cfg(not(target_os = "linux"))]
+fn exchange(_a: &Path, _b: &Path) -> Result<bool> {
+    Ok(false)
+}
+
+/// The (device, inode) of `path` (not following a link), where the system has them.
+#[cfg(unix)]
+fn identity_of(path: &Path) -> Option<(u64, u64)> {
+    use std::os::unix::fs::MetadataExt;
+    path.symlink_metadata().ok().map(|m| (m.dev(), m.ino()))
+}
+
+/// The (device, inode) of `path`, where the system has them (not here).
+#[cfg(not(unix))]
+fn identity_of(_path: &Path) -> Option<(u64, u64)> {
+    None
+}
+
+/// Removes `path`, a folder with its content or a file or link.
+fn remove_any(path: &Path) -> Result<()> {
+    let is_dir = path.symlink_metadata().map(|m| m.is_dir()).unwrap_or(false);
+    if is_dir {
+        std::fs::remove_dir_all(path)
+    } else {
+        std::fs::remove_file(path)
+    }
+    .with_context(|| format!("removing {}", path.display()))
 }
 
 /// Renames `from` to `to`, naming both on failure.
@@ -207,6 +329,40 @@ mod tests {
         std::fs::write(o.file("b.txt").unwrap(), b"y").unwrap();
         o.commit().unwrap();
         assert!(out.join("b.txt").is_file() && !out.join("images").exists());
+    }
+
+    #[test]
+    fn one_writer_at_a_time_and_overwrite_leaves_no_old_folder() {
+        let t = tempfile::tempdir().unwrap();
+        let out = t.path().join("O");
+        let first = AtomicOutput::begin(&out, false).unwrap();
+        std::fs::write(first.file("a.txt").unwrap(), b"first").unwrap();
+        let e = format!("{:#}", AtomicOutput::begin(&out, true).err().unwrap());
+        assert!(e.contains("another command") && e.contains("pid"), "{e}");
+        // The refused run touched nothing of the first one's.
+        assert!(first.root().join("a.txt").is_file());
+        first.commit().unwrap();
+        let second = AtomicOutput::begin(&out, true).unwrap();
+        std::fs::write(second.file("b.txt").unwrap(), b"second").unwrap();
+        second.commit().unwrap();
+        assert!(out.join("b.txt").is_file() && !out.join("a.txt").exists());
+        let left: Vec<_> = std::fs::read_dir(t.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        assert_eq!(left, vec!["O".to_string()]);
+    }
+
+    #[test]
+    fn an_interrupted_two_step_replacement_is_put_back() {
+        let t = tempfile::tempdir().unwrap();
+        let out = t.path().join("O");
+        std::fs::create_dir_all(replaced_dir_of(&out)).unwrap();
+        std::fs::write(replaced_dir_of(&out).join("old.txt"), b"old").unwrap();
+        let o = AtomicOutput::begin(&out, false);
+        // O is back, so a run without --overwrite is refused.
+        assert!(o.is_err());
+        assert!(out.join("old.txt").is_file() && !replaced_dir_of(&out).exists());
     }
 
     #[test]

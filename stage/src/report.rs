@@ -16,7 +16,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use colmap_io::image_file::Encoding;
 use colmap_io::read_image;
 use hlr_solver::sh::SH_COUNT;
@@ -36,14 +36,23 @@ const ASSETS_LINK: &str = "report";
 
 /// Runs `hlr report O`: rebuilds `O/hlr/report.html` and `O/hlr/report/` from a finished run. Both are
 /// written beside the final ones (`report.html.partial`, `report.partial/`) and renamed into place, so a
-/// failed rebuild leaves the old report as it was.
+/// failed rebuild leaves the old report as it was. It holds `O`'s lock while it works, as `hlr run` does: a
+/// run replacing `O`, or another `hlr report O`, makes it stop at once naming that command (and the other
+/// way round).
 pub fn run(args: &ReportArgs, quiet: bool) -> Result<()> {
     let root = &args.out;
-    if !root.join("hlr/report.json").is_file() {
-        bail!(
+    let no_run = || {
+        anyhow::anyhow!(
             "{}: no hlr/report.json here; is this the output folder of a finished `hlr run`?",
             root.display()
-        );
+        )
+    };
+    if !root.join("hlr/report.json").is_file() {
+        return Err(no_run());
+    }
+    let _lock = crate::output_lock::OutputLock::acquire(root)?;
+    if !root.join("hlr/report.json").is_file() {
+        return Err(no_run());
     }
     let html = root.join(REPORT_HTML);
     let assets = root.join(REPORT_ASSETS);
@@ -99,11 +108,19 @@ struct ViewRecord {
     saturated: u64,
 }
 
+/// An input image the run found damaged and copied through unchanged (`--skip-bad-images`).
+#[derive(Debug, Clone)]
+struct SkippedRecord {
+    name: String,
+    reason: String,
+}
+
 /// What the page shows of the run, from `report.json` and `lighting.json`.
 #[derive(Debug, Clone)]
 struct RunRecord {
     report: Value,
     views: Vec<ViewRecord>,
+    skipped: Vec<SkippedRecord>,
     images_path: Option<PathBuf>,
     workspace: Option<PathBuf>,
     input_is_linear: bool,
@@ -160,6 +177,22 @@ fn run_record_from(root: &Path) -> Result<RunRecord> {
             })
         })
         .collect::<Result<Vec<_>>>()?;
+    let skipped = report
+        .get("skipped_images")
+        .and_then(Value::as_array)
+        .map(|list| {
+            list.iter()
+                .map(|v| {
+                    let text =
+                        |k: &str| v.get(k).and_then(Value::as_str).unwrap_or("?").to_string();
+                    SkippedRecord {
+                        name: text("name"),
+                        reason: text("reason"),
+                    }
+                })
+                .collect()
+        })
+        .unwrap_or_default();
     let path_of = |k: &str| report.get(k).and_then(Value::as_str).map(PathBuf::from);
     let histories = lighting
         .get("stages")
@@ -198,6 +231,7 @@ fn run_record_from(root: &Path) -> Result<RunRecord> {
         images_path: path_of("images_path"),
         workspace: path_of("workspace"),
         views,
+        skipped,
         chroma: floats(&lighting, &lighting_path, "chromaticity")?,
         light: floats(&lighting, &lighting_path, "sh_coefficients")?,
         histories,
@@ -697,6 +731,22 @@ fn page_from(
         );
     }
 
+    if !rec.skipped.is_empty() {
+        let _ = writeln!(
+            h,
+            "<h2>Damaged images, skipped</h2><p class=\"problems\">{} input images are damaged: copied through unchanged to the output and left out of the separation (<code>--skip-bad-images</code>).</p><table class=\"kv\" id=\"skipped-images\"><tr><th>image</th><th>what is wrong</th></tr>",
+            rec.skipped.len()
+        );
+        for k in &rec.skipped {
+            let _ = writeln!(
+                h,
+                "<tr><td>{}</td><td>{}</td></tr>",
+                escape(&k.name),
+                escape(&k.reason)
+            );
+        }
+        h.push_str("</table>\n");
+    }
     let _ = writeln!(h, "<h2>Views</h2><p>input &middot; highlight-free &middot; specular &times;{} &middot; ground-truth diffuse &middot; |highlight-free &minus; GT| (mean of channels; white-yellow at {:.2} and above)</p>", pictures::SPECULAR_DISPLAY_GAIN, pictures::ERROR_FULL_SCALE);
     for (v, p) in rec.views.iter().zip(pics) {
         let _ = write!(

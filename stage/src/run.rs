@@ -28,6 +28,7 @@ use serde_json::json;
 
 use crate::cli::{InputEncoding, ModelArg, RunArgs};
 use crate::output::AtomicOutput;
+use crate::output_lock::OutputLock;
 use crate::report::ViewThumbnail;
 use crate::single_image::{self, LightChroma};
 
@@ -44,9 +45,22 @@ struct LoadedView {
     info: ImageInfo,
 }
 
+/// An input image found damaged and, with `--skip-bad-images`, copied through unchanged instead of separated.
+struct SkippedImage {
+    /// Index into the reconstruction's images.
+    image_index: usize,
+    /// The file.
+    path: PathBuf,
+    /// What is wrong with it.
+    reason: String,
+}
+
 /// Runs `hlr run`.
 pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     let t_start = Instant::now();
+    // First of all, so that a second run on the same output stops at once: the lock of `O`, held until the
+    // output is renamed into place (or removed).
+    let lock = OutputLock::acquire(&args.out)?;
     if let Some(n) = args.threads {
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
@@ -95,7 +109,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     };
 
     let t_read = Instant::now();
-    let views = load_views(&ws, &rec, encoding, quiet)?;
+    let (views, skipped) = load_views(&ws, &rec, encoding, args.skip_bad_images, quiet)?;
     let read_s = t_read.elapsed().as_secs_f64();
 
     // The single-image methods work on linear floats: decoded for them only (the multi-view method reads the
@@ -112,11 +126,16 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     let settings = settings_from_args(args, encoding, &views);
     // The output folder is begun before the solve: the multi-view separation hands each view's images over
     // as soon as they are made, and they are written and dropped at once (one view's outputs in memory).
-    let out = AtomicOutput::begin(&args.out, args.overwrite)?;
+    let out = AtomicOutput::begin_locked(lock, &args.out, args.overwrite)?;
     let images_rel = match ws.layout {
         Layout::Sparse => "images",
         Layout::Dense => "dense/images",
     };
+    // The damaged images skipped: the next pass gets them as they are.
+    for s in &skipped {
+        let name = &rec.images[s.image_index].name;
+        out.copy_in(&s.path, &format!("{images_rel}/{name}"))?;
+    }
     let t_solve = Instant::now();
     let mut views_write_s = 0.0;
     let view_name = |j: usize| rec.images[views[j].image_index].name.as_str();
@@ -224,6 +243,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
         &views,
         &sep,
         &settings,
+        &skipped,
         [read_s, solve_s, write_s, total_s],
     );
     std::fs::write(
@@ -251,7 +271,13 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     } else if !quiet {
         print!(
             "{}",
-            summary_from(&sep, &final_dir, [read_s, solve_s, write_s, total_s])
+            summary_from(
+                &sep,
+                &rec,
+                &skipped,
+                &final_dir,
+                [read_s, solve_s, write_s, total_s]
+            )
         );
     }
     Ok(())
@@ -416,16 +442,19 @@ fn progress_bar(quiet: bool, len: u64) -> ProgressBar {
     bar
 }
 
-/// Decodes every image of the model (in parallel), checking each against its camera's size.
+/// Checks every image of the model (in parallel): that it is whole ([`colmap_io::check_image_integrity`]: a
+/// damaged one fails the run, or with `skip_bad` is set aside, before anything is written), and its header
+/// against its camera's size. The pixels are read when the separation first needs them.
 fn load_views(
     ws: &Workspace,
     rec: &Reconstruction,
     encoding: Encoding,
+    skip_bad: bool,
     quiet: bool,
-) -> Result<Vec<LoadedView>> {
+) -> Result<(Vec<LoadedView>, Vec<SkippedImage>)> {
     let bar = progress_bar(quiet, rec.images.len() as u64);
     bar.set_message("reading images");
-    let views = rec
+    let checked = rec
         .images
         .par_iter()
         .enumerate()
@@ -438,6 +467,20 @@ fn load_views(
                     im.image_id,
                     ws.sparse_dir.display()
                 );
+            }
+            match colmap_io::check_image_integrity(&path) {
+                Ok(()) => {}
+                Err(colmap_io::Error::Damaged { what, .. }) if skip_bad => {
+                    bar.inc(1);
+                    return Ok(Err(SkippedImage { image_index: i, path, reason: what }));
+                }
+                Err(e @ colmap_io::Error::Damaged { .. }) => {
+                    return Err(anyhow::Error::new(e).context(format!(
+                        "image {} of the model is damaged (pass --skip-bad-images to copy such images through unchanged and leave them out)",
+                        im.name
+                    )))
+                }
+                Err(e) => return Err(e.into()),
             }
             // The header now, the pixels when the separation first needs them (each view's image is
             // decoded while the view before it is worked on: BENCHMARKS.md).
@@ -453,11 +496,31 @@ fn load_views(
                     .map_err(|e| format!("reading the image: {e}"))
             });
             bar.inc(1);
-            Ok(LoadedView { image_index: i, image, info })
+            Ok(Ok(LoadedView { image_index: i, image, info }))
         })
         .collect::<Result<Vec<_>>>()?;
     bar.finish_and_clear();
-    Ok(views)
+    let (mut views, mut skipped) = (Vec::new(), Vec::new());
+    for c in checked {
+        match c {
+            Ok(v) => views.push(v),
+            Err(s) => skipped.push(s),
+        }
+    }
+    for s in &skipped {
+        tracing::warn!(
+            "{}: damaged ({}); copied through unchanged and left out of the separation (--skip-bad-images)",
+            s.path.display(),
+            s.reason
+        );
+    }
+    if views.is_empty() {
+        bail!(
+            "{}: every image of the model is damaged; nothing to separate",
+            ws.images_dir.display()
+        );
+    }
+    Ok((views, skipped))
 }
 
 /// The solver's settings from the flags. The saturation level is "0.98 of full scale" of the stored values,
@@ -692,6 +755,7 @@ fn report_json(
     views: &[LoadedView],
     sep: &Separation<ViewCounts>,
     settings: &Settings,
+    skipped: &[SkippedImage],
     [read_s, solve_s, write_s, total_s]: [f64; 4],
 ) -> serde_json::Value {
     json!({
@@ -746,12 +810,19 @@ fn report_json(
             "usable": vs.usable,
             "saturated": vs.saturated,
         })).collect::<Vec<_>>(),
+        "skipped_images": skipped.iter().map(|s| json!({
+            "name": rec.images[s.image_index].name,
+            "image_id": rec.images[s.image_index].image_id,
+            "reason": s.reason,
+        })).collect::<Vec<_>>(),
         "timings_s": {"read": read_s, "solve": solve_s, "write": write_s, "total": total_s},
     })
 }
 
 fn summary_from(
     sep: &Separation<ViewCounts>,
+    rec: &Reconstruction,
+    skipped: &[SkippedImage],
     out: &Path,
     [read_s, solve_s, write_s, total_s]: [f64; 4],
 ) -> String {
@@ -788,6 +859,20 @@ fn summary_from(
     let covered: usize = sep.views.iter().map(|v| v.covered).sum();
     let saturated: usize = sep.views.iter().map(|v| v.saturated).sum();
     let _ = writeln!(s, "pixels on the mesh  {covered} in {} views ({saturated} saturated, filled with the diffuse)", sep.views.len());
+    if !skipped.is_empty() {
+        let _ = writeln!(
+            s,
+            "skipped (damaged)   {} images copied through unchanged, left out of the separation:",
+            skipped.len()
+        );
+        for k in skipped {
+            let _ = writeln!(
+                s,
+                "                    {}: {}",
+                rec.images[k.image_index].name, k.reason
+            );
+        }
+    }
     let _ = writeln!(s, "time                read {read_s:.2} s, solve {solve_s:.2} s, write {write_s:.2} s, total {total_s:.2} s");
     let _ = writeln!(s, "output              {}", out.display());
     s
