@@ -748,6 +748,7 @@ fn lighting_json(sep: &Separation<ViewCounts>) -> serde_json::Value {
     })
 }
 
+#[allow(clippy::too_many_arguments)]
 fn report_json(
     args: &RunArgs,
     ws: &Workspace,
