@@ -128,3 +128,22 @@ def test_whole_jpeg_inputs_are_separated(hlr, jpeg_ws, tmp_path):
     assert report["skipped_images"] == [] and len(report["views"]) == 4
     a = np.asarray(Image.open(next((out / "images").glob("*.jpg"))))
     assert a.ndim == 3 and a.std() > 1.0
+
+
+def test_progressive_and_restart_marker_jpegs_are_whole_until_cut(hlr, jpeg_ws, tmp_path):
+    # The walk reads sequential JPEGs with restart markers; progressive ones go through zune-jpeg's strict mode.
+    ws = copy_ws(jpeg_ws, tmp_path / "ws")
+    names = sorted((ws / "images").iterdir())
+    Image.open(names[0]).save(names[0], quality=90, progressive=True)
+    Image.open(names[1]).save(names[1], quality=90, restart_marker_blocks=5)
+    assert b"\xff\xd0" in names[1].read_bytes() and b"\xff\xc2" in names[0].read_bytes()
+    out = tmp_path / "o"
+    run_hlr(hlr, "run", "--workspace", ws, "--out", out, *RUN, "--quiet")
+    assert json.loads((out / "hlr/report.json").read_text())["skipped_images"] == []
+    for victim in names[:2]:
+        w2 = copy_ws(ws, tmp_path / f"cut-{victim.stem}")
+        truncated(w2 / "images" / victim.name)
+        p = run_hlr(hlr, "run", "--workspace", w2, "--out", tmp_path / f"o-{victim.stem}", *RUN, "--quiet",
+                    check=False)
+        assert p.returncode != 0 and victim.name in p.stderr and "damaged image" in p.stderr, p.stderr
+        assert not (tmp_path / f"o-{victim.stem}").exists()

@@ -322,6 +322,10 @@ struct FrameComponent {
 struct Frame {
     /// Sequential Huffman coding (SOF0, SOF1): the kind [`jpeg_walk`] reads.
     sequential: bool,
+    /// Huffman coding the walk does not read but zune-jpeg decodes (progressive, or a sequential frame of
+    /// a shape the walk leaves alone): checked by a strict decode. Other kinds (arithmetic coding, lossless,
+    /// hierarchical) are left to the decoder, which reports them as not supported.
+    decodable: bool,
     width: usize,
     height: usize,
     components: Vec<FrameComponent>,
@@ -437,8 +441,10 @@ fn jpeg_walk(bytes: &[u8]) -> std::result::Result<JpegWalk, String> {
                 let sampling_ok = components
                     .iter()
                     .all(|c| (1..=4).contains(&c.h) && (1..=4).contains(&c.v));
+                let sequential = matches!(marker, 0xC0 | 0xC1) && height > 0 && sampling_ok;
                 frame = Some(Frame {
-                    sequential: matches!(marker, 0xC0 | 0xC1) && height > 0 && sampling_ok,
+                    sequential,
+                    decodable: !sequential && matches!(marker, 0xC0 | 0xC1 | 0xC2),
                     width: usize::from(u16::from_be_bytes([seg[3], seg[4]])),
                     height,
                     components,
@@ -461,7 +467,9 @@ fn jpeg_walk(bytes: &[u8]) -> std::result::Result<JpegWalk, String> {
                         at = end;
                     }
                     None => {
-                        walked = false;
+                        if frame.as_ref().is_none_or(|f| f.decodable) {
+                            walked = false;
+                        }
                         at = skip_entropy(bytes, at).ok_or_else(|| {
                             format!(
                                 "truncated: the file ends at byte {len}, inside the compressed image data of scan {scans}, without the JPEG's end-of-image marker"
