@@ -17,6 +17,7 @@ pub mod database;
 pub mod error;
 mod exr_rle;
 pub mod image_file;
+pub mod image_integrity;
 pub mod mesh;
 pub mod metadata;
 #[cfg(test)]
@@ -39,6 +40,7 @@ pub use image_file::{
     read_image_stored, write_exr, write_image, Encoding, FileFormat, ImageInfo, RgbImage,
     StoredImage,
 };
+pub use image_integrity::check_image_integrity;
 pub use mesh::{read_ply, write_ply, Mesh, MeshDefects};
 pub use metadata::{read_metadata, write_image_with_metadata, ImageMetadata};
 pub use pose::Rigid3;
