@@ -63,9 +63,66 @@ dense_mesh() { # dense_mesh DENSE: COLMAP's dense stereo, fusion and Poisson mes
     --output_path "$dense/meshed-poisson.ply"
 }
 
+# sparse_mesh WS MODEL DENSE: a mesh from MODEL's SfM points, for a COLMAP without dense stereo. `hlr
+# oriented-points` writes DENSE/sparse-points.ply (each normal the smallest principal axis of the point's
+# $NEIGHBOURS nearest points, turned towards the cameras that see it), `poisson_mesher` meshes it (trimmed at
+# $TRIM) into DENSE/meshed-poisson.ply, and DENSE/meshed-poisson.origin.json records where the mesh came from
+# (hlr inspect and hlr run's report show it; its mesh_bytes ties it to this very file). Needs HLR (find_hlr).
+NEIGHBOURS=${NEIGHBOURS:-20}
+TRIM=${TRIM:-5}
+sparse_mesh() {
+  local ws=$1 model=$2 dense=$3 points n_points bytes
+  mkdir -p "$dense"
+  points=$dense/sparse-points.ply
+  step "hlr oriented-points" "$HLR" oriented-points --workspace "$ws" --sparse "$model" --out "$points" \
+    --neighbours "$NEIGHBOURS" --quiet
+  n_points=$(ply_count vertex "$points")
+  rm -f "$dense/meshed-poisson.origin.json" "$dense/meshed-poisson.partial.ply"
+  threads_opt PoissonMeshing.num_threads
+  local trim=$TRIM faces range
+  step poisson_mesher "$COLMAP" poisson_mesher --input_path "$points" --output_path "$dense/meshed-poisson.partial.ply" \
+    --PoissonMeshing.trim "$trim" "${THREAD_OPTS[@]}"
+  faces=$(ply_count face "$dense/meshed-poisson.partial.ply")
+  # Poisson's trim drops the surface where the octree's sample density is below the value; the density scale
+  # grows with the points, so a few hundred points can sit wholly below 5. Then the trim is set again at the
+  # middle of the density range poisson_mesher logged ("Value Range: [lo,hi]") and the mesher runs once more.
+  if [ "${faces:-0}" = 0 ]; then
+    range=$(grep -a 'Value Range: \[' "$LOG" | tail -n 1 | sed 's/.*\[\(.*\)\].*/\1/')
+    trim=$(printf '%s\n' "$range" | awk -F, '$2 > $1 { printf "%.2f", ($1 + $2) / 2 }')
+    [ -n "$trim" ] || die "poisson_mesher left no surface of the $n_points points of $model at trim $TRIM, and logged no density range (see $LOG)"
+    say "poisson_mesher at trim $TRIM left no surface (the density of $n_points points spans ${range/,/ to }): again at trim $trim"
+    rm -f "$dense/meshed-poisson.partial.ply"
+    step poisson_mesher "$COLMAP" poisson_mesher --input_path "$points" --output_path "$dense/meshed-poisson.partial.ply" \
+      --PoissonMeshing.trim "$trim" "${THREAD_OPTS[@]}"
+    faces=$(ply_count face "$dense/meshed-poisson.partial.ply")
+  fi
+  [ "${faces:-0}" != 0 ] \
+    || die "poisson_mesher wrote no surface from the $n_points points of $model (see $LOG)"
+  mv "$dense/meshed-poisson.partial.ply" "$dense/meshed-poisson.ply"
+  bytes=$(stat -c %s "$dense/meshed-poisson.ply")
+  printf '{\n  "source": "sparse",\n  "num_points": %s,\n  "points_file": "sparse-points.ply",\n  "neighbours": %s,\n  "mesher": "poisson_mesher",\n  "trim": %s,\n  "mesh_bytes": %s\n}\n' \
+    "$n_points" "$NEIGHBOURS" "$trim" "$bytes" >"$dense/meshed-poisson.origin.json"
+  SPARSE_MESH_POINTS=$n_points SPARSE_MESH_TRIM=$trim
+}
+
+ply_count() { # ply_count ELEMENT FILE: the count of a PLY header's element (read up to end_header only)
+  LC_ALL=C sed -n "/^end_header/q; s/^element $1 \([0-9][0-9]*\).*/\1/p" "$2"
+}
+
+# colmap_cgal: sets CGAL to `yes` where this COLMAP's delaunay_mesher runs (`colmap delaunay_mesher -h` says
+# "Delaunay meshing requires CGAL, which is not available on your system" and fails on a build without it).
+# shellcheck disable=SC2034  # CGAL is read by the scripts that source this file
+colmap_cgal() {
+  if "$COLMAP" delaunay_mesher -h >/dev/null 2>&1; then CGAL=yes; else CGAL=no; fi
+}
+
 # colmap_version: the first line of `colmap -h` ("COLMAP 3.8 -- Structure-from-Motion ...") without the tail.
+# The whole banner is read first: `colmap -h | head -n 1` lets COLMAP die of SIGPIPE, which pipefail turns into
+# the failure of an assignment such as v=$(colmap_version).
 colmap_version() {
-  "$COLMAP" -h 2>&1 | head -n 1 | sed 's/ --.*//'
+  local banner
+  banner=$("$COLMAP" -h 2>&1 || true)
+  printf '%s\n' "${banner%%$'\n'*}" | sed 's/ --.*//'
 }
 
 # colmap_cuda: sets CUDA to `yes` or `no`, and CUDA_WHY to the evidence (for the one line that says why dense

@@ -85,6 +85,17 @@ LOG=$loop/loop.log
 # --- what W holds, as hlr reads it ---------------------------------------------------------------------
 inspect_args=(); [ -n "$mesh" ] && inspect_args=(--mesh "$mesh")
 step -o "$loop/inspect.json" "hlr inspect" "$HLR" inspect --workspace "$ws" "${inspect_args[@]}" --json --quiet
+# A database in the 3.10+ schema (COLMAP 3.10 and later, 4.x, pycolmap 4.x) is one COLMAP 3.8-3.9 cannot read: it
+# dies inside database_cleaner with "SQL logic error". Stop here, before any COLMAP step, naming both versions
+# (read with sed, not python, so that the refusal comes at once).
+db_schema=$(sed -n 's/^ *"schema": "\([^"]*\)".*/\1/p' "$loop/inspect.json" | head -n 1)
+if [ -n "$db_schema" ] && [ "$db_schema" != 3.8 ]; then
+  command -v "$COLMAP" >/dev/null 2>&1 || die "COLMAP not found ('$COLMAP' is not on PATH; install it or set COLMAP=/path/to/colmap)"
+  colmap_ver=$(colmap_version)
+  if [[ $colmap_ver =~ ^COLMAP\ 3\.([0-9]+) ]] && [ "${BASH_REMATCH[1]}" -lt 10 ]; then
+    die "$ws/database.db has the COLMAP $db_schema database schema (written by COLMAP 3.10 or later, or pycolmap 4.x), which $colmap_ver ($COLMAP) cannot read. Run the loop through pycolmap instead: scripts/loop.py --workspace $ws --iterations $iters; or set COLMAP= to a COLMAP 3.10 or later"
+  fi
+fi
 [ "$(json_get "$loop/inspect.json" layout)" = sparse ] \
   || die "$ws: hlr reads it as an undistorted (dense) workspace; the loop runs on the original images: pass the project folder (with images/ and sparse/N)"
 images=$(json_get "$loop/inspect.json" images_path)

@@ -281,12 +281,13 @@ def arc_images(hlr, tmp_path_factory):
 
 
 @pytest.mark.skipif(CUDA, reason="this COLMAP has CUDA: dense stereo runs instead")
-def test_reconstruct_sh_on_cpu_stops_without_a_mesh_then_takes_one(hlr, arc_images, tmp_path):
+def test_reconstruct_sh_dense_none_stops_without_a_mesh_then_takes_one(hlr, arc_images, tmp_path):
     w = tmp_path / "w"
-    p = script(hlr, "reconstruct.sh", "--images", arc_images / "images", "--workspace", w, *THREADS, check=False)
+    p = script(hlr, "reconstruct.sh", "--images", arc_images / "images", "--workspace", w, "--dense", "none",
+               *THREADS, check=False)
     assert p.returncode == 3, p.stderr
     skipped = [l for l in p.stderr.splitlines() if "dense stereo skipped" in l]
-    assert len(skipped) == 1 and "without CUDA" in skipped[0], p.stderr
+    assert len(skipped) == 1 and "--dense none" in skipped[0], p.stderr
     assert "no mesh: pass --mesh PATH" in p.stderr and "Metashape" in p.stderr
     log = (w / "reconstruct.log").read_text()
     for cmd in ("feature_extractor", "exhaustive_matcher", "mapper", "image_undistorter"):
@@ -319,7 +320,13 @@ def test_reconstruct_sh_failed_step_is_named(hlr, arc_images, tmp_path):
 @pytest.mark.parametrize("args, message", [
     (("--workspace", "{t}/w"), "--images DIR is required"),
     (("--images", "{t}/none", "--workspace", "{t}/w"), "--images {t}/none: no such folder"),
-    (("--images", "{img}", "--workspace", "{t}/w", "--dense", "maybe"), "--dense maybe: expected auto, cuda or none"),
+    (("--images", "{img}", "--workspace", "{t}/w", "--dense", "maybe"),
+     "--dense maybe: expected auto, cuda, sparse or none"),
+    (("--images", "{img}", "--workspace", "{t}/w", "--sparse-mesher", "ball"),
+     "--sparse-mesher ball: expected poisson or delaunay"),
+    (("--images", "{img}", "--workspace", "{t}/w", "--neighbours", "2"), "--neighbours 2: expected a whole number >= 3"),
+    (("--images", "{img}", "--workspace", "{t}/w", "--mesh", "{img}/../dense/meshed-poisson.ply", "--dense", "sparse"),
+     "--mesh and --dense sparse: pass one of them"),
     (("--images", "{img}", "--workspace", "{t}/w", "--mesh", "{t}/none.ply"), "--mesh {t}/none.ply: no such file"),
     (("--images", "{img}", "--workspace", "{t}/w", "--mesh", "{img}/cam00.png"), "not a PLY file"),
     (("--images", "{img}", "--workspace", "{t}/w", "--threads", "two"), "--threads two: expected a positive"),

@@ -29,6 +29,8 @@ pub mod model;
 pub mod moments;
 /// Section 4.4: the two-stage separation from mesh, cameras and images to highlight-free images.
 pub mod pipeline;
+/// Oriented normals of a point cloud: k nearest neighbours (k-d tree), smallest principal axis, turned to the viewer.
+pub mod point_normals;
 /// Per-view rasterizer: visible triangle, perspective-correct barycentric weights and depth per pixel.
 pub mod raster;
 /// The robust variant's second cue of the specular: the intensity ratio under the multi-view light colour.

@@ -34,6 +34,23 @@ pub enum Command {
     Eval(EvalArgs),
     /// Rebuild O/hlr/report.html (pictures, scores, light, objective) from a finished `hlr run` output.
     Report(ReportArgs),
+    /// Write the sparse model's points with oriented normals as a PLY for `colmap poisson_mesher` (a mesh
+    /// without dense stereo).
+    OrientedPoints(OrientedPointsArgs),
+}
+
+/// `hlr oriented-points`.
+#[derive(Debug, Args)]
+pub struct OrientedPointsArgs {
+    /// Where the workspace is (its sparse model is read).
+    #[command(flatten)]
+    pub ws: WorkspaceArgs,
+    /// The PLY to write (x y z nx ny nz red green blue, as stereo_fusion's fused.ply); replaced if it exists.
+    #[arg(long, visible_alias = "output_path", value_name = "PLY")]
+    pub out: PathBuf,
+    /// Each normal is the smallest principal axis of this many nearest points (the point itself included).
+    #[arg(long, value_name = "K", default_value_t = 20)]
+    pub neighbours: usize,
 }
 
 /// `hlr report`.

@@ -41,6 +41,7 @@ pub fn inspect_workspace(ws: &Workspace) -> Result<Value> {
                 "num_faces": m.faces.len(),
                 "has_normals": m.normals.is_some(),
                 "has_colors": m.colors.is_some(),
+                "origin": crate::sparse_mesh::read_origin(p),
             }))
         }
         None => None,
@@ -209,6 +210,13 @@ fn summary_from_report(r: &Value) -> String {
                 m["has_normals"],
                 m["has_colors"]
             );
+            if !m["origin"].is_null() {
+                let _ = writeln!(
+                    s,
+                    "  origin    {}",
+                    crate::sparse_mesh::origin_line(&m["origin"])
+                );
+            }
         }
     }
     s

@@ -13,6 +13,7 @@ mod output;
 mod report;
 mod run;
 mod single_image;
+mod sparse_mesh;
 mod synth;
 
 use anyhow::Result;
@@ -41,22 +42,37 @@ fn dispatch(cli: Cli) -> Result<()> {
         Command::Run(args) => run::run(&args, cli.quiet),
         Command::Synth(args) => synth::run(&args, cli.quiet),
         Command::Report(args) => report::run(&args, cli.quiet),
+        Command::OrientedPoints(args) => sparse_mesh::run(&args, cli.quiet),
     }
 }
 
 /// Logs to stderr through `tracing`; `RUST_LOG` overrides the level given by `--quiet` / `-v`.
+///
+/// Without `-v` the stage's own notices (target `hlr`) are shown at INFO and everything else, the solver's
+/// progress lines included, only from WARN up: a run prints its one-line start, the progress bar and the
+/// summary, which already says what those lines would. `-v` shows DEBUG and up of every crate, `-vv` TRACE.
+/// Colour escapes are written only when stderr is a terminal (and `NO_COLOR` is unset).
 fn init_logging(quiet: bool, verbose: u8) {
-    let level = match (quiet, verbose) {
-        (true, _) => "error",
-        (false, 0) => "info",
-        (false, 1) => "debug",
-        _ => "trace",
-    };
+    use std::io::IsTerminal;
+    let level = log_filter(quiet, verbose);
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    let ansi = std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none();
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_target(false)
+        .with_ansi(ansi)
         .with_writer(std::io::stderr)
         .init();
+}
+
+/// The `EnvFilter` directives of `--quiet` / `-v` (the binary's target is `hlr`; `hlr=` would also match
+/// `hlr_solver`, so the solver is named after it, the longer target winning).
+fn log_filter(quiet: bool, verbose: u8) -> &'static str {
+    match (quiet, verbose) {
+        (true, _) => "error",
+        (false, 0) => "warn,hlr=info,hlr_solver=warn",
+        (false, 1) => "debug",
+        _ => "trace",
+    }
 }

@@ -822,8 +822,19 @@ fn page_from(
         }
     }
     h.push_str("<table class=\"kv\"><tr><th colspan=\"2\">paths</th></tr>");
-    for k in ["workspace", "images_path", "sparse_path", "mesh", "layout"] {
-        if let Some(v) = rec.report.get(k) {
+    for k in [
+        "workspace",
+        "images_path",
+        "sparse_path",
+        "mesh",
+        "mesh_origin",
+        "layout",
+    ] {
+        if let Some(v) = rec
+            .report
+            .get(k)
+            .filter(|v| k != "mesh_origin" || !v.is_null())
+        {
             let _ = write!(h, "<tr><td>{k}</td><td>{}</td></tr>", cell(v));
         }
     }

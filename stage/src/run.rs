@@ -286,7 +286,7 @@ fn load_mesh(
     }
     let defects = mesh.defects();
     if defects != colmap_io::MeshDefects::default() {
-        tracing::info!(
+        tracing::debug!(
             "mesh defects (tolerated): {} zero-area faces, {} duplicate faces, {} unreferenced vertices, {} boundary edges, {} non-manifold edges",
             defects.zero_area_faces,
             defects.duplicate_faces,
@@ -700,6 +700,8 @@ fn report_json(
         "sparse_path": ws.sparse_dir,
         "images_path": ws.images_dir,
         "mesh": ws.mesh,
+        "mesh_origin": ws.mesh.as_deref().and_then(crate::sparse_mesh::read_origin)
+            .map(|o| crate::sparse_mesh::origin_line(&o)),
         "output": args.out,
         "settings": {
             "model": format!("{:?}", settings.model).to_lowercase(),
