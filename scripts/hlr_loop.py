@@ -90,6 +90,28 @@ def write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def ply_count(path, element: str) -> int | None:
+    """The count of `element` in a PLY file's header, None where there is no such file or header line."""
+    if not path:
+        return None
+    try:
+        with open(path, "rb") as f:
+            for raw in f:
+                line = raw.decode("ascii", "replace").strip()
+                if line.startswith(f"element {element} "):
+                    return int(line.split()[2])
+                if line == "end_header":
+                    return None
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def ply_vertices(path) -> int | None:
+    """The vertex count in a PLY file's header (None: no file, or no such line)."""
+    return ply_count(path, "vertex")
+
+
 def make_record(round_: int, images: str, model: str, stats: dict, *, report: dict | None = None,
                 ev: dict | None = None, mesh: str | None = None, mesh_source: str | None = None,
                 seconds: float | None = None) -> dict:
@@ -100,6 +122,7 @@ def make_record(round_: int, images: str, model: str, stats: dict, *, report: di
         rec["mesh"] = report.get("mesh", mesh)
     else:
         rec["objective"] = None
+    rec["mesh_vertices"] = ply_vertices(rec["mesh"])
     rec["eval"] = eval_summary(ev) if ev is not None else None
     rec["seconds"] = seconds
     return rec
@@ -128,7 +151,7 @@ def table(records: list[dict]) -> str:
     head = ["round", "pass", "registered images", "points", "mean track length", "mean reproj. error (px)"]
     if spread:
         head += ["points, track >= 3", "colour spread (0-255)"]
-    head += ["hlr objective", "RMSE x100", "SSIM", "leak x100"]
+    head += ["mesh (vertices, from)", "hlr objective", "RMSE x100", "SSIM", "leak x100"]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in records:
         ev = r.get("eval") or {}
@@ -136,7 +159,8 @@ def table(records: list[dict]) -> str:
                  _f(r["mean_track_length"], ".3f"), _f(r["mean_reprojection_error_px"], ".4f")]
         if spread:
             cells += [_f(r.get("points_track3"), "d"), _f(r.get("colour_spread"), ".3f")]
-        cells += [_f(r.get("objective"), ".6g"), _f(ev.get("rmse_x100"), ".3f"), _f(ev.get("ssim"), ".4f"),
+        mesh = "-" if r.get("mesh_vertices") is None else f"{r['mesh_vertices']}, {r.get('mesh_source') or '?'}"
+        cells += [mesh, _f(r.get("objective"), ".6g"), _f(ev.get("rmse_x100"), ".3f"), _f(ev.get("ssim"), ".4f"),
                   _f(ev.get("specular_leak_x100"), ".3f")]
         rows.append("| " + " | ".join(cells) + " |")
     return "\n".join(rows) + "\n"

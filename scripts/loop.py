@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """scripts/loop.sh's loop through pycolmap: the reconstruct -> remove -> reconstruct loop for pycolmap users.
 
-    python scripts/loop.py --workspace W --iterations K [--mesh PATH] [--out L] [--dense auto|cuda|none]
+    python scripts/loop.py --workspace W --iterations K [--mesh PATH] [--out L] [--dense auto|cuda|sparse|none]
                            [--threads N] [--hlr PATH] [-- HLR_RUN_ARGS...]
 
 Round 0 is the original pass (SIFT, exhaustive matching, triangulation with W's poses, on W's images); round N
@@ -140,6 +140,40 @@ def dense_pass(rnd: Round, out: Path, images: Path) -> Path:
     return dense / "meshed-poisson.ply"
 
 
+def sparse_mesh_pass(rnd: Round, hlr_bin: Path, ws: Path, out: Path, *, neighbours: int = 20,
+                     trim: float = 5.0) -> Path:
+    """A mesh of the pass's sparse points, as reconstruct.sh and loop.sh make it without CUDA: `hlr
+    oriented-points` (normals from the `neighbours` nearest points, towards the cameras), Poisson with `trim`,
+    and the origin record `hlr inspect` and the report show. Where the trim leaves no surface (a few hundred
+    points sit wholly below it), the trim is lowered by 30 % at a time, at most five times (pycolmap does not
+    hand back the density range the CLI logs, which loop.sh uses instead)."""
+    import pycolmap
+    dense = out / "dense"
+    dense.mkdir(exist_ok=True)
+    points, mesh = dense / "sparse-points.ply", dense / "meshed-poisson.ply"
+    rnd.run("hlr oriented-points", [hlr_bin, "oriented-points", "--workspace", ws, "--sparse", out / "sparse",
+                                    "--out", points, "--neighbours", str(neighbours), "--quiet"])
+    partial = dense / "meshed-poisson.partial.ply"
+    for attempt in range(6):
+        opts = pycolmap.PoissonMeshingOptions()
+        opts.trim = trim
+        rnd.call("poisson_meshing", pycolmap.poisson_meshing, points, partial, options=opts,
+                 shown_args=[repr(str(points)), repr(str(partial)), f"trim={trim:g}"])
+        faces = hlr_loop.ply_count(partial, "face")
+        if faces:
+            break
+        if attempt == 5:
+            raise LoopError(f"poisson_meshing left no surface of {points} down to trim {trim:g}")
+        trim = round(trim * 0.7, 2)
+        say(f"poisson_meshing left no surface: again at trim {trim:g}")
+    os.replace(partial, mesh)
+    origin = {"source": "sparse", "num_points": hlr_loop.ply_count(points, "vertex"),
+              "points_file": points.name, "neighbours": neighbours, "mesher": "poisson_mesher", "trim": trim,
+              "mesh_bytes": mesh.stat().st_size}
+    (dense / "meshed-poisson.origin.json").write_text(json.dumps(origin, indent=2) + "\n")
+    return mesh
+
+
 def run_loop(workspace: Path, iterations: int, *, mesh: Path | None = None, out: Path | None = None,
              dense: str = "auto", threads: int = -1, hlr: str | None = None, hlr_args: list[str] = ()) -> list[dict]:
     """Runs (or resumes) the loop; returns the records of rounds 0..iterations."""
@@ -174,15 +208,20 @@ def run_loop(workspace: Path, iterations: int, *, mesh: Path | None = None, out:
 
     if dense == "cuda" and not pycolmap.has_cuda:
         raise LoopError("--dense cuda: this pycolmap was built without CUDA (pycolmap.has_cuda is False)")
-    run_dense = dense != "none" and pycolmap.has_cuda
+    run_dense = dense in ("auto", "cuda") and pycolmap.has_cuda
+    run_sparse = not run_dense and dense != "none"
     if not run_dense:
-        why = "--dense none" if dense == "none" else \
-            f"this pycolmap ({pycolmap.__version__}, built without CUDA) has no patch_match_stereo"
-        say(f"dense stereo skipped: {why}; every round uses the input mesh {input_mesh}")
+        why = {"none": "--dense none", "sparse": "--dense sparse"}.get(
+            dense, f"this pycolmap ({pycolmap.__version__}, built without CUDA) has no patch_match_stereo")
+        if run_sparse:
+            say(f"dense stereo skipped: {why}; each round meshes its pass's sparse points (hlr oriented-points, "
+                f"poisson_meshing), for the next round")
+        else:
+            say(f"dense stereo skipped: {why}; every round uses the input mesh {input_mesh}")
     device = pycolmap.Device.auto if pycolmap.has_cuda else pycolmap.Device.cpu
 
     settings = (f"driver=loop.py\nworkspace={ws}\nmodel={model}\ndatabase={database}\nmesh={input_mesh}\n"
-                f"dense={'yes' if run_dense else 'no'}\nhlr_run_args={' '.join(hlr_args)}\n")
+                f"dense={'yes' if run_dense else 'sparse' if run_sparse else 'no'}\nhlr_run_args={' '.join(hlr_args)}\n")
     sfile = loop / "settings.txt"
     if sfile.exists() and sfile.read_text() != settings:
         raise LoopError(f"{loop} was made with other settings; pass the same flags, or remove it (or use --out) "
@@ -211,7 +250,9 @@ def run_loop(workspace: Path, iterations: int, *, mesh: Path | None = None, out:
         else:
             prev = loop / f"round_{n - 1}"
             mesh_used, mesh_source = input_mesh, "input"
-            if (prev / "dense/meshed-poisson.ply").is_file():
+            if (prev / "dense/meshed-poisson.origin.json").is_file():
+                mesh_used, mesh_source = prev / "dense/meshed-poisson.ply", f"round {n - 1} sparse points"
+            elif (prev / "dense/meshed-poisson.ply").is_file():
                 mesh_used, mesh_source = prev / "dense/meshed-poisson.ply", f"round {n - 1} poisson_meshing"
             used_model = prev / "sparse"
             say(f"round {n}/{iterations}: hlr run on the original images, model round_{n - 1}/sparse, mesh {mesh_used}")
@@ -230,6 +271,8 @@ def run_loop(workspace: Path, iterations: int, *, mesh: Path | None = None, out:
         rec = second_pass(rnd, database, pass_images, model, part, threads, device)
         if n > 0 and run_dense:
             dense_pass(rnd, part, pass_images)
+        elif n > 0 and run_sparse:
+            sparse_mesh_pass(rnd, hlr_bin, ws, part)
         stats = hlr_loop.model_stats(rec)
         stats.update(hlr_loop.spread_parts(rec, pass_images, images, hlr_loop.ground_truth_diffuse(ws)))
         final_images = str(pass_images).replace(str(part), str(final), 1)
@@ -256,7 +299,7 @@ def main(argv=None) -> int:
     ap.add_argument("--iterations", required=True, type=int)
     ap.add_argument("--mesh", type=Path)
     ap.add_argument("--out", type=Path)
-    ap.add_argument("--dense", choices=["auto", "cuda", "none"], default="auto")
+    ap.add_argument("--dense", choices=["auto", "cuda", "sparse", "none"], default="auto")
     ap.add_argument("--threads", type=int, default=-1)
     ap.add_argument("--hlr")
     a = ap.parse_args(argv)

@@ -3,7 +3,8 @@
 #   round 0   the original pass: feature_extractor, exhaustive_matcher, point_triangulator on the original images
 #   round N   hlr run on the ORIGINAL images with round N-1's model (and mesh), then the same pass on its cleaned
 #             images; where COLMAP has CUDA also image_undistorter, patch_match_stereo, stereo_fusion and
-#             poisson_mesher, whose mesh the next round uses.
+#             poisson_mesher, whose mesh the next round uses; without CUDA a mesh of the pass's sparse points
+#             (hlr oriented-points, poisson_mesher), which the next round uses.
 # Every round is written to L/round_N.partial and renamed to L/round_N when complete (L = W/loop, or --out); a
 # rerun removes stale .partial folders, keeps the complete rounds and goes on from the last one.
 set -euo pipefail
@@ -14,12 +15,13 @@ HERE=$(cd "$(dirname "$0")" && pwd)
 
 usage() {
   cat <<'EOF'
-Usage: scripts/loop.sh --workspace W --iterations K [--mesh PATH] [--out L] [--dense auto|cuda|none]
+Usage: scripts/loop.sh --workspace W --iterations K [--mesh PATH] [--out L] [--dense auto|cuda|sparse|none]
                        [--threads N] [--hlr PATH] [-- HLR_RUN_ARGS...]
 
 K rounds of: hlr run on W's original images with the latest model and mesh, then a second COLMAP pass on the
 cleaned images with W's poses kept (feature_extractor, exhaustive_matcher, point_triangulator; with CUDA also
-patch_match_stereo, stereo_fusion, poisson_mesher for a new mesh). Round 0 is the same pass on the original
+patch_match_stereo, stereo_fusion, poisson_mesher for a new mesh; without, poisson_mesher on the pass's
+sparse points with normals from hlr oriented-points). Round 0 is the same pass on the original
 images, the baseline the rounds are compared against.
 
   --workspace W      a COLMAP workspace with images/, a sparse model and database.db (what reconstruct.sh or
@@ -27,14 +29,16 @@ images, the baseline the rounds are compared against.
   --iterations K     rounds of hlr run (K >= 1); a rerun with a larger K goes on from the last complete round
   --mesh PATH        the mesh for round 1 (default: W's, as hlr finds it: W/dense/meshed-poisson.ply ...)
   --out L            the loop folder (default W/loop: the one place the loop writes inside W)
-  --dense MODE       auto (default): a new mesh per round where COLMAP has CUDA; cuda: require it; none: keep
-                     the input mesh
+  --dense MODE       auto (default): a new mesh per round, from dense stereo where COLMAP has CUDA, else from
+                     the pass's sparse points; cuda: require dense stereo; sparse: the sparse mesh even with
+                     CUDA; none: keep the input mesh in every round
   --threads N        threads for COLMAP and hlr (default: all cores)
   --hlr PATH         the hlr binary (default: $HLR_BIN, hlr on PATH, or this checkout's target/release/hlr)
   -- ARGS            passed to every `hlr run` (e.g. -- --max-iters 300)
 
 Outputs, per round N in L/round_N/: clean/ (hlr run's workspace; round >= 1), database.db and sparse/ (the
-second pass), dense/ (CUDA only), eval.json (hlr eval, where W/ground_truth exists), model_analyzer.txt,
+second pass), dense/ (the round's new mesh: dense stereo with CUDA, else sparse-points.ply, meshed-poisson.ply
+and its origin record), eval.json (hlr eval, where W/ground_truth exists), model_analyzer.txt,
 stats.json, colmap.log (every command line and its output). L/table.md: registered images, points, mean track
 length, mean reprojection error (model_analyzer), the hlr objective and the hlr eval scores, per round.
 Needs COLMAP (`colmap` on PATH or $COLMAP), hlr, and python3 (standard library only; $PYTHON to choose one).
@@ -60,7 +64,7 @@ done
 [ -n "$iters" ] || die "--iterations K is required (see --help)"
 [[ $iters =~ ^[1-9][0-9]*$ ]] || die "--iterations $iters: expected a whole number >= 1"
 [ -d "$ws" ] || die "--workspace $ws: no such folder"
-case $dense in auto|cuda|none) ;; *) die "--dense $dense: expected auto, cuda or none" ;; esac
+case $dense in auto|cuda|sparse|none) ;; *) die "--dense $dense: expected auto, cuda, sparse or none" ;; esac
 [ -z "$threads" ] || [[ $threads =~ ^[1-9][0-9]*$ ]] || die "--threads $threads: expected a positive whole number"
 if [ -n "$mesh" ]; then
   [ -f "$mesh" ] || die "--mesh $mesh: no such file"
@@ -109,11 +113,19 @@ gt=""; [ -d "$ws/ground_truth/diffuse" ] && gt=$ws/ground_truth
 colmap_cuda
 gpu=0; [ "$CUDA" = yes ] && gpu=1
 if [ "$dense" = cuda ] && [ "$CUDA" = no ]; then die "--dense cuda: $CUDA_WHY"; fi
+# How each round's new mesh is made: dense stereo (yes), from the pass's sparse points (sparse), or not at all.
 run_dense=no
-if [ "$dense" != none ] && [ "$CUDA" = yes ]; then run_dense=yes; fi
-if [ "$run_dense" = no ]; then
-  why=$CUDA_WHY; [ "$dense" = none ] && why="--dense none"
-  say "dense stereo skipped: $why; every round uses the input mesh $input_mesh"
+if [ "$dense" = cuda ] || { [ "$dense" = auto ] && [ "$CUDA" = yes ]; }; then run_dense=yes
+elif [ "$dense" = none ]; then run_dense=no
+else run_dense=sparse
+fi
+if [ "$run_dense" != yes ]; then
+  why=$CUDA_WHY; [ "$dense" = none ] && why="--dense none"; [ "$dense" = sparse ] && why="--dense sparse"
+  if [ "$run_dense" = sparse ]; then
+    say "dense stereo skipped: $why; each round meshes its pass's sparse points (hlr oriented-points, poisson_mesher), for the next round"
+  else
+    say "dense stereo skipped: $why; every round uses the input mesh $input_mesh"
+  fi
 fi
 
 # The settings the rounds are made with; a rerun with others would mix rounds of two loops.
@@ -191,7 +203,9 @@ for ((n = 0; n <= iters; n++)); do
   else
     prev=$loop/round_$((n - 1))
     round_mesh=$input_mesh mesh_source=input
-    if [ -f "$prev/dense/meshed-poisson.ply" ]; then
+    if [ -f "$prev/dense/meshed-poisson.origin.json" ]; then
+      round_mesh=$prev/dense/meshed-poisson.ply mesh_source="round $((n - 1)) sparse points"
+    elif [ -f "$prev/dense/meshed-poisson.ply" ]; then
       round_mesh=$prev/dense/meshed-poisson.ply mesh_source="round $((n - 1)) poisson_mesher"
     fi
     say "round $n/$iters: hlr run on the original images, model round_$((n - 1))/sparse, mesh $round_mesh"
@@ -208,6 +222,8 @@ for ((n = 0; n <= iters; n++)); do
     second_pass "$dir" "$dir/clean/images"
     if [ "$run_dense" = yes ]; then
       dense_pass "$dir" "$dir/clean/images"
+    elif [ "$run_dense" = sparse ]; then
+      sparse_mesh "$ws" "$dir/sparse" "$dir/dense"
     fi
     # The record names the cleaned images where they are once the round is renamed.
     "$PY" "$HERE/hlr_loop.py" record --round "$n" --images "$loop/round_$n/clean/images" --model "$prev/sparse" \

@@ -85,7 +85,9 @@ def small_ws(hlr, tmp_path_factory):
 def looped(hlr, small_ws):
     before = tree_hash(small_ws)
     t0 = time.time()
-    p = script(hlr, "loop.sh", "--workspace", small_ws, "--iterations", 2, *THREADS, *HLR_ARGS)
+    # --dense none: every round on the synthetic workspace's own rough mesh, so that these figures measure the
+    # separation alone; the rounds that mesh their own sparse points are test_killed_loop_resumes_...'s.
+    p = script(hlr, "loop.sh", "--workspace", small_ws, "--iterations", 2, "--dense", "none", *THREADS, *HLR_ARGS)
     seconds = time.time() - t0
     assert tree_hash(small_ws, skip="loop") == before, "loop.sh wrote inside W outside W/loop"
     loop = small_ws / "loop"
@@ -140,17 +142,16 @@ def test_later_rounds_are_no_worse(looped):
     # Round 2 ran on round 1's model and database; without CUDA on the input mesh.
     rep = json.loads((looped["loop"] / "round_2/clean/hlr/report.json").read_text())
     assert Path(rep["sparse_path"]) == looped["loop"] / "round_1/sparse"
-    if not CUDA:
-        assert rows[2]["mesh_source"] == "input" and rows[2]["mesh"] == rows[1]["mesh"]
+    # --dense none: the input mesh in every round.
+    assert rows[2]["mesh_source"] == "input" and rows[2]["mesh"] == rows[1]["mesh"]
 
 
-@pytest.mark.skipif(CUDA, reason="this COLMAP has CUDA: dense stereo runs")
-def test_without_cuda_one_plain_line_says_dense_stereo_is_skipped(looped):
+def test_dense_none_one_plain_line_says_the_input_mesh_is_kept(looped):
     lines = [l for l in looped["stderr"].splitlines() if "dense stereo skipped" in l]
     assert len(lines) == 1, looped["stderr"]
-    assert "without CUDA" in lines[0] and "input mesh" in lines[0]
+    assert "--dense none" in lines[0] and "input mesh" in lines[0]
     logs = "".join((looped["loop"] / f"round_{n}/colmap.log").read_text() for n in range(3))
-    assert "patch_match_stereo" not in logs
+    assert "patch_match_stereo" not in logs and "poisson_mesher" not in logs
     for cmd in ("database_cleaner", "feature_extractor", "exhaustive_matcher", "point_triangulator", "model_analyzer"):
         assert logs.count(f"+ colmap {cmd} ") == 3, cmd
         assert looped["stderr"].count(f"+ colmap {cmd} ") == 3, cmd
@@ -204,6 +205,23 @@ def test_killed_loop_resumes_from_the_last_complete_round(hlr, small_ws, tmp_pat
     assert [x["round"] for x in hlr_loop.complete_rounds(loop)] == [0, 1, 2]
     assert not list(loop.glob("*.partial"))
 
+    if not CUDA:
+        # Without CUDA each round meshed its pass's sparse points, and round 2 separated with round 1's mesh.
+        assert "each round meshes its pass's sparse points" in r.stderr
+        rows = {x["round"]: x for x in hlr_loop.complete_rounds(loop)}
+        assert rows[1]["mesh_source"] == "input"
+        assert rows[2]["mesh_source"] == "round 1 sparse points"
+        assert Path(rows[2]["mesh"]) == loop / "round_1/dense/meshed-poisson.ply"
+        assert rows[2]["mesh_vertices"] > 500 and rows[2]["mesh_vertices"] != rows[1]["mesh_vertices"]
+        origin = json.loads((loop / "round_1/dense/meshed-poisson.origin.json").read_text())
+        assert origin["num_points"] == rows[1]["points"]
+        rep2 = json.loads((loop / "round_2/clean/hlr/report.json").read_text())
+        assert rep2["mesh_origin"] == f"mesh from {rows[1]['points']:,} sparse points (poisson_mesher, " \
+            f"trim {origin['trim']:g}, normals from 20 neighbours)"
+        assert "round 1 sparse points" in (loop / "table.md").read_text()
+        logs = "".join((loop / f"round_{n}/colmap.log").read_text() for n in range(3))
+        assert logs.count("oriented-points --workspace") == 2 and "patch_match_stereo" not in logs
+
     # A rerun with everything done runs nothing.
     again = script(hlr, "loop.sh", "--workspace", small_ws, "--out", loop, "--iterations", 2, *THREADS, *HLR_ARGS)
     assert [l for l in again.stderr.splitlines() if l.startswith("+ ") and "inspect" not in l] == []
@@ -215,7 +233,7 @@ def test_killed_loop_resumes_from_the_last_complete_round(hlr, small_ws, tmp_pat
     (("--workspace", "{ws}", "--iterations", "0"), "--iterations 0: expected a whole number >= 1"),
     (("--workspace", "{ws}/nope", "--iterations", "1"), "nope: no such folder"),
     (("--workspace", "{ws}", "--iterations", "1", "--mesh", "{ws}/none.ply"), "--mesh {ws}/none.ply: no such file"),
-    (("--workspace", "{ws}", "--iterations", "1", "--dense", "gpu"), "--dense gpu: expected auto, cuda or none"),
+    (("--workspace", "{ws}", "--iterations", "1", "--dense", "gpu"), "--dense gpu: expected auto, cuda, sparse or none"),
     (("--workspace", "{ws}", "--iterations", "1", "--frobnicate"), "unknown argument '--frobnicate'"),
 ])
 def test_loop_sh_bad_arguments(hlr, small_ws, tmp_path, args, message):
@@ -267,6 +285,11 @@ def test_loop_py_is_the_same_loop(hlr, small_ws, looped, tmp_path):
     assert records[1]["eval"] == looped["records"][1]["eval"]
     assert records[1]["colour_spread"] < records[0]["colour_spread"]
     assert "colour spread" in (loop / "table.md").read_text()
+    if not CUDA:
+        # Round 1 meshed its pass's sparse points for a round 2, as loop.sh does.
+        origin = json.loads((loop / "round_1/dense/meshed-poisson.origin.json").read_text())
+        assert origin["num_points"] == records[1]["points"] and origin["mesher"] == "poisson_mesher"
+        assert "each round meshes its pass's sparse points" in p.stderr
 
 
 # ---------------------------------------------------------------------------------------------------------------
