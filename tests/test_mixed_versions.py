@@ -37,12 +37,16 @@ def test_loop_sh_on_a_colmap4_workspace_stops_before_colmap_naming_both_versions
     info = run_hlr(hlr, "inspect", "--workspace", ws, "--json").stdout
     assert '"schema": "4.x"' in info
     env = dict(os.environ, HLR_BIN=str(hlr), PYTHON=sys.executable)
-    t0 = time.time()
-    p = subprocess.run([str(REPO / "scripts/loop.sh"), "--workspace", str(ws), "--out", str(tmp_path / "L"),
-                        "--iterations", "1"], capture_output=True, text=True, env=env, timeout=60)
-    seconds = time.time() - t0
-    assert p.returncode == 2, p.stderr
-    assert seconds < 1.0, seconds
+    # Twice, the faster counted: the refusal takes 0.3-0.7 s here, and a moment's load on the 2 shared cores
+    # must not fail the test.
+    seconds = []
+    for _ in range(2):
+        t0 = time.time()
+        p = subprocess.run([str(REPO / "scripts/loop.sh"), "--workspace", str(ws), "--out", str(tmp_path / "L"),
+                            "--iterations", "1"], capture_output=True, text=True, env=env, timeout=60)
+        seconds.append(time.time() - t0)
+        assert p.returncode == 2, p.stderr
+    assert min(seconds) < 1.0, seconds
     assert "4.x database schema" in p.stderr and f"COLMAP {VERSION[0]}.{VERSION[1]}" in p.stderr, p.stderr
     assert f"scripts/loop.py --workspace {ws} --iterations 1" in p.stderr, p.stderr
     assert "+ colmap" not in p.stderr and "SQL logic error" not in p.stderr
