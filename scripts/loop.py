@@ -6,8 +6,10 @@
 
 Round 0 is the original pass (SIFT, exhaustive matching, triangulation with W's poses, on W's images); round N
 runs `hlr run` (a subprocess) on W's ORIGINAL images with round N-1's model and mesh, then the same pass on its
-cleaned images, and where pycolmap has CUDA (`pycolmap.has_cuda`) also undistort_images, patch_match_stereo,
-stereo_fusion and poisson_meshing for the next round's mesh. Same layout as loop.sh (L = W/loop unless --out):
+cleaned images, and where pycolmap has CUDA (`pycolmap.has_cuda`; --dense auto, the default) also
+undistort_images, patch_match_stereo, stereo_fusion and poisson_meshing for the next round's mesh (the record's
+`dense`: fused points, mesh vertices, the mesh). --dense cuda stops before anything runs where pycolmap has no
+CUDA; --dense none keeps the input mesh in every round. Same layout as loop.sh (L = W/loop unless --out):
 L/round_N/{clean,database.db,sparse,dense,eval.json,stats.json,pycolmap.log}, L/table.md, L/settings.txt; a
 round is written to round_N.partial and renamed when complete, and a rerun goes on from the last complete round.
 Beyond loop.sh's table, every record holds the colour spread and the points with track length >= 3
@@ -128,22 +130,59 @@ def second_pass(rnd: Round, database: Path, images: Path, model: Path, out: Path
                                 repr(str(out / "sparse"))])
 
 
-def dense_pass(rnd: Round, out: Path, images: Path) -> Path:
+def dense_pass(rnd: Round, out: Path, images: Path, threads: int, mvs) -> dict:
+    """undistort_images, patch_match_stereo (geometric consistency), stereo_fusion and poisson_meshing of `mvs`
+    (pycolmap, or a stand-in with the same four functions) on the pass in `out`: out/dense/meshed-poisson.ply.
+    Returns the fused points' and the mesh's vertex counts (from their PLY headers)."""
     import pycolmap
     dense = out / "dense"
-    rnd.call("undistort_images", pycolmap.undistort_images, dense, out / "sparse", images)
+    rnd.call("undistort_images", mvs.undistort_images, dense, out / "sparse", images, num_threads=threads)
     pm = pycolmap.PatchMatchOptions()
     pm.geom_consistency = True
-    rnd.call("patch_match_stereo", pycolmap.patch_match_stereo, dense, options=pm)
-    rnd.call("stereo_fusion", pycolmap.stereo_fusion, dense / "fused.ply", dense, output_type="ply")
-    rnd.call("poisson_meshing", pycolmap.poisson_meshing, dense / "fused.ply", dense / "meshed-poisson.ply")
-    return dense / "meshed-poisson.ply"
+    rnd.call("patch_match_stereo", mvs.patch_match_stereo, dense, options=pm)
+    fo = pycolmap.StereoFusionOptions()
+    fo.num_threads = threads
+    rnd.call("stereo_fusion", mvs.stereo_fusion, dense / "fused.ply", dense, input_type="geometric", options=fo,
+             output_type="ply")
+    mo = pycolmap.PoissonMeshingOptions()
+    mo.num_threads = threads
+    rnd.call("poisson_meshing", mvs.poisson_meshing, dense / "fused.ply", dense / "meshed-poisson.ply", options=mo)
+    return {"fused_points": ply_vertices(dense / "fused.ply"),
+            "mesh_vertices": ply_vertices(dense / "meshed-poisson.ply")}
+
+
+def ply_vertices(path: Path) -> int:
+    """The vertex count in a PLY file's header; a file that is not a PLY is an error naming it."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except FileNotFoundError:
+        raise LoopError(f"{path}: the dense step that writes it left no file")
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        raise LoopError(f"{path}: not a PLY file (no 'ply ... end_header' header)")
+    for line in head[:end].decode("ascii", "replace").splitlines():
+        w = line.split()
+        if len(w) == 3 and w[:2] == ["element", "vertex"] and w[2].isdigit():
+            return int(w[2])
+    raise LoopError(f"{path}: its PLY header has no 'element vertex N' line")
 
 
 def run_loop(workspace: Path, iterations: int, *, mesh: Path | None = None, out: Path | None = None,
-             dense: str = "auto", threads: int = -1, hlr: str | None = None, hlr_args: list[str] = ()) -> list[dict]:
-    """Runs (or resumes) the loop; returns the records of rounds 0..iterations."""
+             dense: str = "auto", threads: int = -1, hlr: str | None = None, hlr_args: list[str] = (),
+             dense_api=None) -> list[dict]:
+    """Runs (or resumes) the loop; returns the records of rounds 0..iterations. `dense_api`: what the dense
+    steps call (`has_cuda` and the four functions of `dense_pass`); pycolmap unless given (tests pass a stand-in
+    that says it has CUDA, as the shell loop's tests do with a stand-in COLMAP)."""
     import pycolmap
+    mvs = pycolmap if dense_api is None else dense_api
+    if dense not in ("auto", "cuda", "none"):
+        raise LoopError(f"--dense {dense}: expected auto, cuda or none")
+    # Before anything runs or is written: --dense cuda needs a pycolmap built with CUDA.
+    if dense == "cuda" and not mvs.has_cuda:
+        raise LoopError(f"--dense cuda: this pycolmap ({pycolmap.__version__}) was built without CUDA "
+                        "(pycolmap.has_cuda is False), so it has no patch_match_stereo; install pycolmap-cuda12 "
+                        "(scripts/cuda-bundle.sh packs it for a machine without network) or pass --dense auto|none")
     if iterations < 1:
         raise LoopError(f"--iterations {iterations}: expected a whole number >= 1")
     ws = Path(workspace).resolve()
@@ -172,9 +211,7 @@ def run_loop(workspace: Path, iterations: int, *, mesh: Path | None = None, out:
     database, input_mesh = Path(info["database"]["path"]), Path(info["mesh"]["path"])
     gt = ws / "ground_truth" if (ws / "ground_truth/diffuse").is_dir() else None
 
-    if dense == "cuda" and not pycolmap.has_cuda:
-        raise LoopError("--dense cuda: this pycolmap was built without CUDA (pycolmap.has_cuda is False)")
-    run_dense = dense != "none" and pycolmap.has_cuda
+    run_dense = dense != "none" and mvs.has_cuda
     if not run_dense:
         why = "--dense none" if dense == "none" else \
             f"this pycolmap ({pycolmap.__version__}, built without CUDA) has no patch_match_stereo"
@@ -228,14 +265,19 @@ def run_loop(workspace: Path, iterations: int, *, mesh: Path | None = None, out:
         if n > 0:
             say(f"round {n}/{iterations}: second pass on the cleaned images")
         rec = second_pass(rnd, database, pass_images, model, part, threads, device)
+        dense_made = None
         if n > 0 and run_dense:
-            dense_pass(rnd, part, pass_images)
+            say(f"round {n}/{iterations}: dense stereo and Poisson mesh of the cleaned pass")
+            dense_made = dense_pass(rnd, part, pass_images, threads, mvs)
+            dense_made["mesh_made"] = str(final / "dense/meshed-poisson.ply")
         stats = hlr_loop.model_stats(rec)
         stats.update(hlr_loop.spread_parts(rec, pass_images, images, hlr_loop.ground_truth_diffuse(ws)))
         final_images = str(pass_images).replace(str(part), str(final), 1)
         record = hlr_loop.make_record(n, final_images, str(used_model), stats, report=report, ev=ev,
                                       mesh=str(mesh_used) if mesh_used else None, mesh_source=mesh_source,
                                       seconds=round(time.monotonic() - t0, 1))
+        if dense_made is not None:
+            record["dense"] = dense_made
         (part / "stats.json").write_text(json.dumps(record, indent=1) + "\n")
         os.replace(part, final)
         hlr_loop.write_atomic(loop / "table.md", hlr_loop.table(hlr_loop.complete_rounds(loop)))

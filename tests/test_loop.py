@@ -269,6 +269,103 @@ def test_loop_py_is_the_same_loop(hlr, small_ws, looped, tmp_path):
     assert "colour spread" in (loop / "table.md").read_text()
 
 
+class StandInDense:
+    """What loop.py's dense steps call, for a pycolmap that says it has CUDA (as STAND_IN_COLMAP below does for
+    the shell scripts): the real (CPU) undistort_images; patch_match_stereo checks its workspace; stereo_fusion
+    writes the undistorted model's points as COLMAP's fused.ply (x, y, z, normal towards the cameras, colour);
+    poisson_meshing leaves `mesh` (the synthetic capture's true mesh: not the input one, so a round that takes
+    it is seen to). Every call is kept in `calls`."""
+
+    has_cuda = True
+
+    def __init__(self, mesh: Path):
+        self.mesh, self.calls = mesh, []
+
+    def undistort_images(self, output_path, input_path, image_path, **kw):
+        self.calls.append(("undistort_images", Path(output_path), Path(input_path), Path(image_path)))
+        pycolmap.undistort_images(output_path, input_path, image_path, **kw)
+
+    def patch_match_stereo(self, workspace_path, options=None, **kw):
+        self.calls.append(("patch_match_stereo", Path(workspace_path), options.geom_consistency))
+        assert (Path(workspace_path) / "stereo/patch-match.cfg").is_file()
+
+    def stereo_fusion(self, output_path, workspace_path, input_type="geometric", output_type="bin", **kw):
+        self.calls.append(("stereo_fusion", Path(output_path), Path(workspace_path), input_type, output_type))
+        rec = pycolmap.Reconstruction(str(Path(workspace_path) / "sparse"))
+        import numpy as np
+        xyz = np.array([p.xyz for p in rec.points3D.values()], dtype="<f4")
+        centre = np.mean([im.projection_center() for im in rec.images.values()], axis=0)
+        nrm = (centre - xyz) / np.linalg.norm(centre - xyz, axis=1, keepdims=True)
+        v = np.zeros(len(xyz), dtype=[("p", "<f4", 3), ("n", "<f4", 3), ("c", "u1", 3)])
+        v["p"], v["n"], v["c"] = xyz, nrm, 128
+        head = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(xyz)}\nproperty float x\n"
+                "property float y\nproperty float z\nproperty float nx\nproperty float ny\nproperty float nz\n"
+                "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
+        Path(output_path).write_bytes(head.encode() + v.tobytes())
+        return rec
+
+    def poisson_meshing(self, input_path, output_path, options=None):
+        self.calls.append(("poisson_meshing", Path(input_path), Path(output_path)))
+        assert Path(input_path).read_bytes().startswith(b"ply")
+        shutil.copyfile(self.mesh, output_path)
+
+
+def test_loop_py_dense_branch_meshes_each_round_and_resumes(hlr, small_ws, tmp_path, capsys):
+    import loop as loop_py
+    mesh = small_ws / "ground_truth/mesh.ply"
+    loop = tmp_path / "dense"
+    common = dict(out=loop, threads=2, hlr=str(hlr), hlr_args=list(HLR_ARGS[1:]))
+    # One round, then a rerun that extends it to two: round 0 and 1 are kept, round 2 takes round 1's mesh.
+    first = StandInDense(mesh)
+    loop_py.run_loop(small_ws, 1, dense_api=first, **common)
+    assert "dense stereo skipped" not in capsys.readouterr().err
+    part = loop / "round_1.partial"
+    assert [c[0] for c in first.calls] == ["undistort_images", "patch_match_stereo", "stereo_fusion",
+                                           "poisson_meshing"]
+    assert first.calls[0][1:] == (part / "dense", part / "sparse", part / "clean/images")
+    assert first.calls[1] == ("patch_match_stereo", part / "dense", True)
+    assert first.calls[2] == ("stereo_fusion", part / "dense/fused.ply", part / "dense", "geometric", "ply")
+    assert first.calls[3] == ("poisson_meshing", part / "dense/fused.ply", part / "dense/meshed-poisson.ply")
+    assert "dense=yes" in (loop / "settings.txt").read_text()
+
+    second = StandInDense(mesh)
+    records = loop_py.run_loop(small_ws, 2, dense_api=second, **common)
+    err = capsys.readouterr().err
+    assert "round 0: complete, kept" in err and "round 1: complete, kept" in err
+    assert [c[0] for c in second.calls] == ["undistort_images", "patch_match_stereo", "stereo_fusion",
+                                            "poisson_meshing"]
+    assert err.count("+ pycolmap.patch_match_stereo(") == 1
+    assert [r["round"] for r in records] == [0, 1, 2] and "dense" not in records[0]
+    from test_synth import read_ply
+    for n in (1, 2):
+        d = records[n]["dense"]
+        # The stand-in's fused.ply holds the pass's points; its mesh is the true mesh.
+        assert d["fused_points"] == records[n]["points"] > 50
+        assert d["mesh_vertices"] == len(read_ply(mesh)[0]) > 1000
+        assert Path(d["mesh_made"]) == loop / f"round_{n}/dense/meshed-poisson.ply"
+        assert (loop / f"round_{n}/dense/meshed-poisson.ply").read_bytes() == mesh.read_bytes()
+    assert records[1]["mesh_source"] == "input"
+    assert records[2]["mesh_source"] == "round 1 poisson_meshing"
+    rep = json.loads((loop / "round_2/clean/hlr/report.json").read_text())
+    assert Path(rep["mesh"]).resolve() == (loop / "round_1/dense/meshed-poisson.ply").resolve()
+    # Round 2 separated with another mesh than round 1 (the true one, not the input's): other cleaned images.
+    names = sorted(x.name for x in (loop / "round_1/clean/images").iterdir())
+    assert any((loop / "round_1/clean/images" / n).read_bytes() != (loop / "round_2/clean/images" / n).read_bytes()
+               for n in names)
+    assert len([l for l in (loop / "table.md").read_text().splitlines() if re.match(r"\| \d+ \|", l)]) == 3
+
+
+def test_loop_py_dense_cuda_without_cuda_stops_before_the_first_step(hlr, small_ws, tmp_path):
+    p = script(hlr, "loop.py", "--workspace", small_ws, "--out", tmp_path / "l", "--iterations", 1,
+               "--dense", "cuda", check=False)
+    if pycolmap.has_cuda:
+        pytest.skip("this pycolmap has CUDA")
+    assert p.returncode == 2, p.stderr
+    assert "--dense cuda: this pycolmap (4." in p.stderr and "built without CUDA" in p.stderr, p.stderr
+    assert "pycolmap-cuda12" in p.stderr and "+ " not in p.stderr
+    assert not (tmp_path / "l").exists()
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # reconstruct.sh, on a narrower arc (6 views over 40 deg), where COLMAP's mapper finds an initial pair
 
