@@ -32,6 +32,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pycolmap
 import pytest
 
@@ -353,6 +354,27 @@ def test_loop_py_dense_branch_meshes_each_round_and_resumes(hlr, small_ws, tmp_p
     assert any((loop / "round_1/clean/images" / n).read_bytes() != (loop / "round_2/clean/images" / n).read_bytes()
                for n in names)
     assert len([l for l in (loop / "table.md").read_text().splitlines() if re.match(r"\| \d+ \|", l)]) == 3
+
+    # scripts/dense_check.py's table (what scripts/cuda-loop.sh writes): the distances are test_synth's.
+    import dense_check
+    from test_synth import distance_to_mesh
+    rough_v, _ = read_ply(small_ws / "dense/meshed-poisson.ply")
+    true_v, true_f = read_ply(mesh)
+    some = rough_v[np.linspace(0, len(rough_v) - 1, 2000).astype(int)]  # what max_points=2000 takes
+    theirs = distance_to_mesh(some, true_v, true_f).mean()
+    assert dense_check.mean_distance(rough_v, true_v, true_f, max_points=2000) == pytest.approx(theirs, rel=1e-6)
+    assert theirs > 1e-4  # the input mesh is the true one with noise (0.8 mm RMS)
+    text = dense_check.check_table(loop, max_points=2000)
+    rows = {l.split(" | ")[0].lstrip("| "): l.strip("| ").split(" | ")
+            for l in text.splitlines() if re.match(r"\| \d+ \|", l)}
+    assert list(rows) == ["0", "1", "2"]
+    assert rows["1"][2:5] == ["input", str(len(rough_v)), f"{theirs * 1e3:.3f}"]
+    assert rows["1"][5:8] == [str(records[1]["points"]), str(len(true_v)), "0.000"]
+    assert rows["2"][2:5] == ["round 1 poisson_meshing", str(len(true_v)), "0.000"]
+    assert rows["2"][8] == str(records[2]["points_track3"])
+    assert rows["2"][9] == f"{records[2]['eval']['rmse_x100']:.3f}"
+    verdict = "yes" if records[2]["eval"]["rmse_x100"] < records[1]["eval"]["rmse_x100"] else "no"
+    assert f"round 2 beats round 1: {verdict} (RMSE x100" in text
 
 
 def test_loop_py_dense_cuda_without_cuda_stops_before_the_first_step(hlr, small_ws, tmp_path):
