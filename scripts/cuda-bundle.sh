@@ -11,7 +11,10 @@ HERE=$(cd "$(dirname "$0")" && pwd)
 # The pinned versions. pycolmap-cuda12 4.2.1 is pycolmap 4.2.1 (the CPU tests' API) built with CUDA 12; its
 # _core loads libcudart.so.12, libcurand.so.10 and the X11 client libraries below. libcurand.so.10 comes from
 # CUDA 13's curand wheel (the same soname; the CUDA 12 wheel, nvidia-curand-cu12==10.3.10.19, is 56 MB):
-# CURAND_WHEEL=nvidia-curand-cu12==10.3.10.19 picks that one instead.
+# CURAND_WHEEL=nvidia-curand-cu12==10.3.10.19 picks that one instead. Both hold a 100 MB libcurand.so.10, while
+# pycolmap's _core lists it as NEEDED but imports none of its symbols (`nm -D --undefined-only` shows no curand*):
+# CURAND_WHEEL=stub builds, with $CC, an empty library of that soname instead, after checking that claim on the
+# downloaded _core with nm (the pack is then ~60 MiB smaller).
 WHEELS=(
   pycolmap-cuda12==4.2.1
   nvidia-cuda-runtime-cu12==12.9.79
@@ -48,7 +51,8 @@ needs on a CUDA machine without network; scripts/cuda-loop.sh DIR unpacks it the
   and hlr's release binary (--hlr's rules: \$HLR_BIN, hlr on PATH, target/release/hlr) and the loop's scripts.
 The wheels are for this machine's Python ($PY; the CUDA machine needs the same minor version). Prints every
 file's size, the unpacked size and the pack's. DIR/download keeps the downloads (a rerun reuses them).
-Environment: PIP, APT_GET, PYTHON (the tools used), CURAND_WHEEL (above).
+Environment: PIP, APT_GET, PYTHON, CC (the tools used), CURAND_WHEEL (another curand wheel, or 'stub': an
+empty libcurand.so.10, checked with nm to be enough for pycolmap's _core, ~60 MiB less to carry).
 EOF
 }
 
@@ -71,7 +75,9 @@ mib() { awk -v b="$1" 'BEGIN { printf "%.1f MiB", b / 1048576 }'; }
 show() { printf '  %-62s %12s bytes  %10s\n' "$1" "$2" "$(mib "$2")"; }
 
 # --- downloads ------------------------------------------------------------------------------------------------
-for w in "${WHEELS[@]}" "$CURAND_WHEEL"; do
+download_wheels=("${WHEELS[@]}")
+[ "$CURAND_WHEEL" = stub ] || download_wheels+=("$CURAND_WHEEL")
+for w in "${download_wheels[@]}"; do
   name=${w%%==*} version=${w##*==}
   stem=$(printf '%s' "$name" | tr '-' '_')
   if ! compgen -G "$dl/wheels/$stem-$version-*.whl" >/dev/null; then
@@ -105,7 +111,8 @@ mkdir -p "$stage/site" "$stage/lib" "$stage/bin" "$stage/scripts"
 manifest=$stage/MANIFEST.txt
 {
   printf 'python=%s\n' "$pytag"
-  printf 'wheel %s\n' "${WHEELS[@]}" "$CURAND_WHEEL"
+  printf 'wheel %s\n' "${download_wheels[@]}"
+  [ "$CURAND_WHEEL" != stub ] || printf 'curand stub (an empty libcurand.so.10)\n'
   printf 'deb %s\n' "${DEBS[@]}"
 } >"$manifest"
 
@@ -122,11 +129,24 @@ mv "$cudart" "$stage/lib/libcudart.so.12"
 rm -rf "$stage/site/nvidia"
 tmp=$dir/curand.tmp
 rm -rf "$tmp"
-name=${CURAND_WHEEL%%==*} version=${CURAND_WHEEL##*==}
-for f in "$dl/wheels/$(printf '%s' "$name" | tr '-' '_')-$version-"*.whl; do unzip_into "$f" "$tmp"; done
-curand=$(find "$tmp" -name 'libcurand.so.10*' -type f | head -n 1)
-[ -n "$curand" ] || die "$CURAND_WHEEL's wheel holds no libcurand.so.10"
-mv "$curand" "$stage/lib/libcurand.so.10"
+if [ "$CURAND_WHEEL" = stub ]; then
+  core=$(find "$stage/site/pycolmap" -name '_core*.so' -type f | head -n 1)
+  [ -n "$core" ] || die "pycolmap-cuda12's wheel holds no pycolmap/_core*.so"
+  command -v nm >/dev/null 2>&1 || die "CURAND_WHEEL=stub needs nm (binutils) to check $core"
+  syms=$(nm -D --undefined-only "$core") || die "nm -D $core failed: is it a shared library?"
+  if printf '%s\n' "$syms" | grep -qi curand; then
+    die "CURAND_WHEEL=stub: $(basename "$core") imports curand symbols; take a curand wheel (unset CURAND_WHEEL)"
+  fi
+  mkdir -p "$tmp"
+  printf '/* libcurand.so.10 with no symbols: pycolmap _core lists it as NEEDED and imports none */\n' >"$tmp/stub.c"
+  step "stub libcurand.so.10" "${CC:-cc}" -shared -fPIC -Wl,-soname,libcurand.so.10 -o "$stage/lib/libcurand.so.10" "$tmp/stub.c"
+else
+  name=${CURAND_WHEEL%%==*} version=${CURAND_WHEEL##*==}
+  for f in "$dl/wheels/$(printf '%s' "$name" | tr '-' '_')-$version-"*.whl; do unzip_into "$f" "$tmp"; done
+  curand=$(find "$tmp" -name 'libcurand.so.10*' -type f | head -n 1)
+  [ -n "$curand" ] || die "$CURAND_WHEEL's wheel holds no libcurand.so.10"
+  mv "$curand" "$stage/lib/libcurand.so.10"
+fi
 rm -rf "$tmp"
 tmp=$dir/debs.tmp
 rm -rf "$tmp"
@@ -147,7 +167,7 @@ cp "$HERE/loop.py" "$HERE/hlr_loop.py" "$HERE/dense_check.py" "$HERE/cuda-loop.s
 # --- sizes and the pack ----------------------------------------------------------------------------------------
 say "downloads ($dl):"
 total=0
-for w in "${WHEELS[@]}" "$CURAND_WHEEL"; do
+for w in "${download_wheels[@]}"; do
   f=$(compgen -G "$dl/wheels/$(printf '%s' "${w%%==*}" | tr '-' '_')-${w##*==}-*.whl" | head -n 1)
   s=$(size "$f"); total=$((total + s)); show "$(basename "$f")" "$s"
 done

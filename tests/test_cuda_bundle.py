@@ -49,6 +49,8 @@ members = {
     "pillow": {"PIL/__init__.py": "__version__ = '13.0.0'\n"},
 }[name]
 whl = os.path.join(dest, f"{stem}-{version}-{os.environ['FAKE_TAG']}-{os.environ['FAKE_TAG']}-manylinux_2_28_x86_64.whl")
+if name == "pycolmap-cuda12" and os.environ.get("FAKE_CORE"):
+    members["pycolmap/_core.so"] = open(os.environ["FAKE_CORE"], "rb").read()
 with zipfile.ZipFile(whl, "w", zipfile.ZIP_DEFLATED) as z:
     for n, text in members.items():
         z.writestr(n, text)
@@ -214,3 +216,30 @@ def test_help_and_no_dir(name):
     assert h.returncode == 0 and "Usage: scripts/" + name in h.stdout
     p = subprocess.run([str(SCRIPTS / name)], capture_output=True, text=True)
     assert p.returncode == 2 and "DIR is required" in p.stderr
+
+
+@pytest.mark.skipif(shutil.which("cc") is None or shutil.which("nm") is None or shutil.which("readelf") is None,
+                    reason="needs cc, nm and readelf")
+@pytest.mark.parametrize("imports_curand", [False, True])
+def test_bundle_curand_stub_is_checked_with_nm(fake_hlr, tmp_path, imports_curand):
+    # A real shared object as pycolmap's _core: one that calls no curand function, or one that does.
+    src = tmp_path / "core.c"
+    src.write_text("int curandCreateGenerator(void *, int);\nint f(void *g) { return curandCreateGenerator(g, 1); }\n"
+                   if imports_curand else "int f(int x) { return x + 1; }\n")
+    core = tmp_path / "core.so"
+    subprocess.run(["cc", "-shared", "-fPIC", "-o", str(core), str(src)], check=True)
+    env = dict(fake_tools(tmp_path), CURAND_WHEEL="stub", FAKE_CORE=str(core))
+    p = bundle(fake_hlr, tmp_path / "b", env)
+    pips = [l[4:] for l in (tmp_path / "fake.log").read_text().splitlines() if l.startswith("pip ")]
+    assert pips == PINNED_WHEELS[:4]  # no curand wheel
+    if imports_curand:
+        assert p.returncode == 2 and "imports curand symbols" in p.stderr, p.stderr
+        assert not (tmp_path / "b/hlr-cuda.tar.xz").exists()
+        return
+    assert p.returncode == 0, p.stderr
+    with tarfile.open(tmp_path / "b/hlr-cuda.tar.xz", "r:xz") as t:
+        t.extractall(tmp_path / "x", filter="tar")
+    stub = tmp_path / "x/hlr-cuda/lib/libcurand.so.10"
+    dyn = subprocess.run(["readelf", "-d", str(stub)], capture_output=True, text=True, check=True).stdout
+    assert "Library soname: [libcurand.so.10]" in dyn
+    assert "curand stub" in (tmp_path / "x/hlr-cuda/MANIFEST.txt").read_text()
