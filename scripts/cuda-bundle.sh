@@ -9,19 +9,19 @@ HERE=$(cd "$(dirname "$0")" && pwd)
 . "$HERE/colmap-lib.sh"
 
 # The pinned versions. pycolmap-cuda12 4.2.1 is pycolmap 4.2.1 (the CPU tests' API) built with CUDA 12; its
-# _core loads libcudart.so.12, libcurand.so.10 and the X11 client libraries below. libcurand.so.10 comes from
-# CUDA 13's curand wheel (the same soname; the CUDA 12 wheel, nvidia-curand-cu12==10.3.10.19, is 56 MB):
-# CURAND_WHEEL=nvidia-curand-cu12==10.3.10.19 picks that one instead. Both hold a 100 MB libcurand.so.10, while
-# pycolmap's _core lists it as NEEDED but imports none of its symbols (`nm -D --undefined-only` shows no curand*):
-# CURAND_WHEEL=stub builds, with $CC, an empty library of that soname instead, after checking that claim on the
-# downloaded _core with nm (the pack is then ~60 MiB smaller).
+# _core loads libcudart.so.12, libcurand.so.10 and the X11 client libraries below. It lists libcurand.so.10 as
+# NEEDED but imports none of its symbols (`nm -D --undefined-only` shows no curand*, `readelf -V` no curand
+# version), so by default (CURAND_WHEEL=stub) the pack holds an empty library of that soname, built with $CC
+# after checking that claim with nm on the downloaded _core: the curand wheels hold a 100 MB libcurand.so.10
+# (measured: the pack is 62.8 MiB with the stub, 104.0 MiB with CUDA 13's). CURAND_WHEEL=nvidia-curand==10.4.5.76
+# (CUDA 13's, the same soname) or nvidia-curand-cu12==10.3.10.19 (CUDA 12's) takes the library from that wheel.
 WHEELS=(
   pycolmap-cuda12==4.2.1
   nvidia-cuda-runtime-cu12==12.9.79
   numpy==2.4.6
   pillow==13.0.0
 )
-CURAND_WHEEL=${CURAND_WHEEL:-nvidia-curand==10.4.5.76}
+CURAND_WHEEL=${CURAND_WHEEL:-stub}
 # Debian 12's X11 client libraries and what they depend on beyond libc6 and libuuid1 (on every Debian system).
 DEBS=(
   libsm6=2:1.2.3-1
@@ -46,13 +46,14 @@ Usage: scripts/cuda-bundle.sh DIR
 
 Downloads (pip download, apt-get download) and packs into DIR/$NAME.tar.xz what scripts/loop.py --dense cuda
 needs on a CUDA machine without network; scripts/cuda-loop.sh DIR unpacks it there and runs its check.
-  wheels: ${WHEELS[*]} $CURAND_WHEEL
+  wheels: ${WHEELS[*]} (curand: $CURAND_WHEEL)
   Debian packages (apt-get download, dpkg -x): ${DEBS[*]}
   and hlr's release binary (--hlr's rules: \$HLR_BIN, hlr on PATH, target/release/hlr) and the loop's scripts.
 The wheels are for this machine's Python ($PY; the CUDA machine needs the same minor version). Prints every
 file's size, the unpacked size and the pack's. DIR/download keeps the downloads (a rerun reuses them).
-Environment: PIP, APT_GET, PYTHON, CC (the tools used), CURAND_WHEEL (another curand wheel, or 'stub': an
-empty libcurand.so.10, checked with nm to be enough for pycolmap's _core, ~60 MiB less to carry).
+Environment: PIP, APT_GET, PYTHON, CC (the tools used), CURAND_WHEEL ('stub', the default: an empty
+libcurand.so.10, checked with nm to be enough for pycolmap's _core; or a curand wheel such as
+nvidia-curand==10.4.5.76, 41 MiB more to carry).
 EOF
 }
 
@@ -122,6 +123,9 @@ for w in "${WHEELS[@]}"; do
   stem=$(printf '%s' "$name" | tr '-' '_')
   for f in "$dl/wheels/$stem-$version-"*.whl; do unzip_into "$f" "$stage/site"; done
 done
+# What the loop never loads: the packages' tests and type stubs.
+find "$stage/site" -depth -type d -name tests -path "$stage/site/numpy/*" -exec rm -rf {} +
+find "$stage/site" -type f -name '*.pyi' -delete
 # The shared libraries go to lib/ (LD_LIBRARY_PATH), not to site/.
 cudart=$(find "$stage/site" -name 'libcudart.so.12*' -type f | head -n 1)
 [ -n "$cudart" ] || die "nvidia-cuda-runtime-cu12's wheel holds no libcudart.so.12"
@@ -135,7 +139,7 @@ if [ "$CURAND_WHEEL" = stub ]; then
   command -v nm >/dev/null 2>&1 || die "CURAND_WHEEL=stub needs nm (binutils) to check $core"
   syms=$(nm -D --undefined-only "$core") || die "nm -D $core failed: is it a shared library?"
   if printf '%s\n' "$syms" | grep -qi curand; then
-    die "CURAND_WHEEL=stub: $(basename "$core") imports curand symbols; take a curand wheel (unset CURAND_WHEEL)"
+    die "CURAND_WHEEL=stub: $(basename "$core") imports curand symbols; take a curand wheel (CURAND_WHEEL=nvidia-curand==10.4.5.76)"
   fi
   mkdir -p "$tmp"
   printf '/* libcurand.so.10 with no symbols: pycolmap _core lists it as NEEDED and imports none */\n' >"$tmp/stub.c"

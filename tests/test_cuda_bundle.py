@@ -45,7 +45,8 @@ members = {
                                  "nvidia/cuda_runtime/__init__.py": ""},
     "nvidia-curand": {"nvidia/cu13/lib/libcurand.so.10": "curand " * 700},
     "nvidia-curand-cu12": {"nvidia/curand/lib/libcurand.so.10": "curand12 " * 700},
-    "numpy": {"numpy/__init__.py": "__version__ = '2.4.6'\n"},
+    "numpy": {"numpy/__init__.py": "__version__ = '2.4.6'\n", "numpy/_core/tests/test_x.py": "",
+              "numpy/__init__.pyi": ""},
     "pillow": {"PIL/__init__.py": "__version__ = '13.0.0'\n"},
 }[name]
 whl = os.path.join(dest, f"{stem}-{version}-{os.environ['FAKE_TAG']}-{os.environ['FAKE_TAG']}-manylinux_2_28_x86_64.whl")
@@ -96,8 +97,7 @@ def bundle(hlr, out: Path, env: dict, *args) -> subprocess.CompletedProcess:
                           env=dict(os.environ, HLR_BIN=str(hlr), **env), timeout=120)
 
 
-PINNED_WHEELS = ["pycolmap-cuda12==4.2.1", "nvidia-cuda-runtime-cu12==12.9.79", "numpy==2.4.6", "pillow==13.0.0",
-                 "nvidia-curand==10.4.5.76"]
+PINNED_WHEELS = ["pycolmap-cuda12==4.2.1", "nvidia-cuda-runtime-cu12==12.9.79", "numpy==2.4.6", "pillow==13.0.0"]
 X11 = ["libsm6", "libice6", "libx11-6", "libxext6"]
 
 
@@ -110,10 +110,26 @@ def fake_hlr(tmp_path_factory) -> Path:
     return f
 
 
+HAVE_CC = all(shutil.which(t) for t in ("cc", "nm", "readelf"))
+
+
+def fake_core(tmp: Path, imports_curand: bool) -> Path:
+    """A real shared object standing for pycolmap's _core: one that calls no curand function, or one that does."""
+    src = tmp / "core.c"
+    src.write_text("int curandCreateGenerator(void *, int);\nint f(void *g) { return curandCreateGenerator(g, 1); }\n"
+                   if imports_curand else "int f(int x) { return x + 1; }\n")
+    core = tmp / "core.so"
+    subprocess.run(["cc", "-shared", "-fPIC", "-o", str(core), str(src)], check=True)
+    return core
+
+
 @pytest.fixture(scope="module")
 def packed(fake_hlr, tmp_path_factory):
+    """The default pack (curand: the stub), made with the fake tools."""
+    if not HAVE_CC:
+        pytest.skip("needs cc, nm and readelf (the default curand stub is built and checked with them)")
     tmp = tmp_path_factory.mktemp("bundle")
-    env = fake_tools(tmp)
+    env = dict(fake_tools(tmp), FAKE_CORE=str(fake_core(tmp, False)))
     p = bundle(fake_hlr, tmp / "b", env)
     assert p.returncode == 0, p.stderr
     return tmp, env, p
@@ -138,7 +154,6 @@ def test_bundle_layout_and_contents(fake_hlr, packed):
         get = lambda n: t.extractfile(n).read()  # noqa: E731
         assert get("hlr-cuda/bin/hlr") == fake_hlr.read_bytes()
         assert get("hlr-cuda/lib/libcudart.so.12") == b"cudart " * 300
-        assert get("hlr-cuda/lib/libcurand.so.10") == b"curand " * 700
         for so in ("libSM.so.6", "libICE.so.6", "libX11.so.6", "libXext.so.6", "libxcb.so.1", "libmd.so.0"):
             m = t.getmember(f"hlr-cuda/lib/{so}")
             assert m.issym() and m.linkname == f"{so}.0.0", so
@@ -147,8 +162,14 @@ def test_bundle_layout_and_contents(fake_hlr, packed):
             assert get(f"hlr-cuda/scripts/{s}") == (SCRIPTS / s).read_bytes(), s
         assert get("hlr-cuda/site/pycolmap/__init__.py").startswith(b"__version__ = '4.2.1'")
         assert "hlr-cuda/site/numpy/__init__.py" in names and "hlr-cuda/site/PIL/__init__.py" in names
+        assert "hlr-cuda/site/numpy/_core/tests/test_x.py" not in names and "hlr-cuda/site/numpy/__init__.pyi" not in names
         manifest = get("hlr-cuda/MANIFEST.txt").decode().splitlines()
-    assert manifest[0] == f"python={PYTAG}"
+    assert manifest[0] == f"python={PYTAG}" and "curand stub (an empty libcurand.so.10)" in manifest
+    with tarfile.open(pack, "r:xz") as t:
+        t.extract("hlr-cuda/lib/libcurand.so.10", tmp / "x", filter="tar")
+    dyn = subprocess.run(["readelf", "-d", str(tmp / "x/hlr-cuda/lib/libcurand.so.10")], capture_output=True,
+                         text=True, check=True).stdout
+    assert "Library soname: [libcurand.so.10]" in dyn
     assert [l[6:] for l in manifest if l.startswith("wheel ")] == PINNED_WHEELS
     # Only what the loop loads: no nvidia/ package tree, no Debian docs, no downloads inside the pack.
     assert not any(n.startswith(("hlr-cuda/site/nvidia/", "hlr-cuda/usr", "hlr-cuda/download")) for n in names)
@@ -165,7 +186,7 @@ def test_bundle_prints_the_sizes(packed):
         assert shown[f.name] == f.stat().st_size, f.name
     assert shown["all downloads"] == sum(f.stat().st_size for f in files)
     assert shown["hlr-cuda.tar.xz (xz -6)"] == (tmp / "b/hlr-cuda.tar.xz").stat().st_size
-    assert shown["hlr-cuda/lib/libcurand.so.10"] == len(b"curand " * 700)
+    assert shown["hlr-cuda/lib/libcurand.so.10"] < 20000  # the stub
     assert shown["hlr-cuda (unpacked)"] > shown["hlr-cuda/site"]
 
 
@@ -175,7 +196,7 @@ def test_bundle_rerun_reuses_the_downloads_and_a_failed_one_is_named(fake_hlr, p
     again = bundle(fake_hlr, tmp / "b", env)
     assert again.returncode == 0, again.stderr
     assert (tmp / "fake.log").read_text() == before
-    env2 = dict(fake_tools(tmp_path), FAKE_FAIL="nvidia-cuda-runtime-cu12==12.9.79")
+    env2 = dict(fake_tools(tmp_path), FAKE_FAIL="nvidia-cuda-runtime-cu12==12.9.79", FAKE_CORE=env["FAKE_CORE"])
     bad = bundle(fake_hlr, tmp_path / "c", env2)
     assert bad.returncode == 2
     assert "pip download nvidia-cuda-runtime-cu12==12.9.79 left no nvidia_cuda_runtime_cu12-12.9.79-*.whl" in bad.stderr
@@ -218,28 +239,22 @@ def test_help_and_no_dir(name):
     assert p.returncode == 2 and "DIR is required" in p.stderr
 
 
-@pytest.mark.skipif(shutil.which("cc") is None or shutil.which("nm") is None or shutil.which("readelf") is None,
-                    reason="needs cc, nm and readelf")
-@pytest.mark.parametrize("imports_curand", [False, True])
-def test_bundle_curand_stub_is_checked_with_nm(fake_hlr, tmp_path, imports_curand):
-    # A real shared object as pycolmap's _core: one that calls no curand function, or one that does.
-    src = tmp_path / "core.c"
-    src.write_text("int curandCreateGenerator(void *, int);\nint f(void *g) { return curandCreateGenerator(g, 1); }\n"
-                   if imports_curand else "int f(int x) { return x + 1; }\n")
-    core = tmp_path / "core.so"
-    subprocess.run(["cc", "-shared", "-fPIC", "-o", str(core), str(src)], check=True)
-    env = dict(fake_tools(tmp_path), CURAND_WHEEL="stub", FAKE_CORE=str(core))
+@pytest.mark.skipif(not HAVE_CC, reason="needs cc, nm and readelf")
+@pytest.mark.parametrize("curand", ["stub, importing curand", "nvidia-curand==10.4.5.76"])
+def test_bundle_curand_stub_refused_where_curand_is_imported_and_a_wheel_taken_on_request(fake_hlr, tmp_path, curand):
+    stub = curand.startswith("stub")
+    env = dict(fake_tools(tmp_path), FAKE_CORE=str(fake_core(tmp_path, imports_curand=stub)))
+    if not stub:
+        env["CURAND_WHEEL"] = curand
     p = bundle(fake_hlr, tmp_path / "b", env)
     pips = [l[4:] for l in (tmp_path / "fake.log").read_text().splitlines() if l.startswith("pip ")]
-    assert pips == PINNED_WHEELS[:4]  # no curand wheel
-    if imports_curand:
+    if stub:
+        assert pips == PINNED_WHEELS
         assert p.returncode == 2 and "imports curand symbols" in p.stderr, p.stderr
         assert not (tmp_path / "b/hlr-cuda.tar.xz").exists()
         return
+    assert pips == PINNED_WHEELS + [curand]
     assert p.returncode == 0, p.stderr
     with tarfile.open(tmp_path / "b/hlr-cuda.tar.xz", "r:xz") as t:
-        t.extractall(tmp_path / "x", filter="tar")
-    stub = tmp_path / "x/hlr-cuda/lib/libcurand.so.10"
-    dyn = subprocess.run(["readelf", "-d", str(stub)], capture_output=True, text=True, check=True).stdout
-    assert "Library soname: [libcurand.so.10]" in dyn
-    assert "curand stub" in (tmp_path / "x/hlr-cuda/MANIFEST.txt").read_text()
+        assert t.extractfile("hlr-cuda/lib/libcurand.so.10").read() == b"curand " * 700
+        assert f"wheel {curand}" in t.extractfile("hlr-cuda/MANIFEST.txt").read().decode()
