@@ -13,7 +13,7 @@ HERE=$(cd "$(dirname "$0")" && pwd)
 # NEEDED but imports none of its symbols (`nm -D --undefined-only` shows no curand*, `readelf -V` no curand
 # version), so by default (CURAND_WHEEL=stub) the pack holds an empty library of that soname, built with $CC
 # after checking that claim with nm on the downloaded _core: the curand wheels hold a 100 MB libcurand.so.10
-# (measured: the pack is 62.8 MiB with the stub, 104.0 MiB with CUDA 13's). CURAND_WHEEL=nvidia-curand==10.4.5.76
+# (measured: the pack is 61.6 MiB with the stub, 104.0 MiB with CUDA 13's). CURAND_WHEEL=nvidia-curand==10.4.5.76
 # (CUDA 13's, the same soname) or nvidia-curand-cu12==10.3.10.19 (CUDA 12's) takes the library from that wheel.
 WHEELS=(
   pycolmap-cuda12==4.2.1
