@@ -84,4 +84,7 @@ mv "$table.tmp" "$table"
 phase "table" $((SECONDS - t))
 say "total: $((SECONDS - t_all))s; table: $table"
 cat "$table" >&2
-[ "$rc" = 0 ] || { say "loop.py stopped with exit status $rc (124: after LOOP_SECONDS=$budget s)"; exit "$rc"; }
+if [ "$rc" = 124 ] || [ "$rc" = 137 ]; then
+  say "loop.py was stopped after LOOP_SECONDS=$budget s; the table holds the rounds complete by then"; exit 124
+fi
+[ "$rc" = 0 ] || { say "loop.py failed (exit status $rc; its error is above)"; exit "$rc"; }
