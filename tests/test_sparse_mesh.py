@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import pycolmap
+from PIL import Image
 import pytest
 
 from conftest import REPO, run_hlr
@@ -114,6 +115,24 @@ def test_real_capture_from_photographs_alone(hlr, tmp_path):
     clean_and_check(hlr, w, tmp_path / "W-clean", 9)
     print(f"\nbundler_et: reconstruct.sh {seconds:.1f} s ({ws['rec'].num_points3D()} points, "
           f"{ws['mesh_vertices']} mesh vertices), hlr run {time.time() - t1:.1f} s")
+    # Do no harm (issue 31): the scene is matte but for the toy's glossy eyes, so the cleaned photographs keep
+    # all but a few per cent of the frame; the confidence maps say where something was removed.
+    changed, mean_abs, confident = [], [], 0
+    for name in sorted(x.name for x in REAL.iterdir()):
+        a = np.asarray(Image.open(REAL / name).convert("RGB"), dtype=float)
+        b = np.asarray(Image.open(tmp_path / "W-clean/images" / name).convert("RGB"), dtype=float)
+        d = np.abs(a - b)
+        changed.append(float((d.max(axis=-1) > 8).mean()))
+        mean_abs.append(float(d.mean()))
+        conf = np.asarray(Image.open(tmp_path / "W-clean/hlr/confidence" / f"{name}.png"))
+        assert conf.shape == a.shape[:2]
+        confident += int((conf >= 128).sum())
+    print(f"bundler_et: {100 * np.mean(changed):.2f} % of the frame changed by > 8/255 (most in a view "
+          f"{100 * max(changed):.1f} %), mean change {np.mean(mean_abs):.2f}/255")
+    assert np.mean(changed) <= 0.03, changed
+    assert np.mean(mean_abs) < 1.5, mean_abs
+    # Something is removed: the eyes' highlights are confident somewhere.
+    assert confident > 100, confident
     # The photographs were only read.
     assert sorted(x.name for x in REAL.iterdir()) == [f"et{i:03d}.jpg" for i in range(9)]
 

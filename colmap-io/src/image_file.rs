@@ -30,9 +30,11 @@ pub const MAX_PIXELS: u64 = 1 << 28;
 /// The most memory `image`'s decoders may allocate for one file (2 GiB: a 16-bit RGBA image of 268 Mpx).
 pub const MAX_DECODE_BYTES: u64 = 2 << 30;
 
-/// JPEG quality of [`write_image`] (the `image` crate's 1..=100 scale; 95 keeps re-encoding losses far below
-/// the specular signal).
-pub const JPEG_QUALITY: u8 = 95;
+/// JPEG quality of [`write_image`] (the `image` crate's 1..=100 scale, 4:4:4 chroma). 98, not 95: a stage
+/// that leaves most pixels as they were must not change them by re-encoding. On the 640 × 480 photographs of
+/// `shared/real/bundler_et` a re-encode changes pixels by 0.47/255 on average at 98 against 1.10/255 at 95 (no
+/// pixel by more than 8/255 at 98; 0.04 % at 95), for files 1.35 times the size.
+pub const JPEG_QUALITY: u8 = 98;
 
 /// The first four bytes of every OpenEXR file.
 const EXR_MAGIC: [u8; 4] = [0x76, 0x2f, 0x31, 0x01];

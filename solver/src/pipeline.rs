@@ -1487,7 +1487,11 @@ fn view_output<T: Copy + Into<f64> + Sync>(
                     for c in 0..3 {
                         let rendered = d[c].max(0.0) as f32;
                         let i = free[3 * x + c];
-                        free[3 * x + c] = i + share * (rendered - i);
+                        free[3 * x + c] = if share >= 1.0 {
+                            rendered
+                        } else {
+                            i + share * (rendered - i)
+                        };
                         diff[3 * x + c] = d[c] as f32;
                     }
                 }
@@ -1797,7 +1801,7 @@ mod tests {
         let scene = textured_scene();
         let input: Vec<&[f32]> = scene.images.iter().map(|v| v.as_slice()).collect();
         let before = rmse_to_diffuse(&scene, &input);
-        let run = |variant: Variant, ratio_weight: f64| {
+        let run = |variant: Variant, ratio_weight: f64, evidence: bool| {
             let settings = Settings {
                 variant,
                 max_iters: 300,
@@ -1805,6 +1809,10 @@ mod tests {
                 robust: RobustSettings {
                     ratio_weight,
                     ..RobustSettings::default()
+                },
+                evidence: EvidenceSettings {
+                    enabled: evidence,
+                    ..EvidenceSettings::default()
                 },
                 ..Settings::default()
             };
@@ -1816,13 +1824,31 @@ mod tests {
                 .collect();
             (rmse_to_diffuse(&scene, &free), out)
         };
-        let (paper, _) = run(Variant::Paper, 0.0);
-        let (cross, _) = run(Variant::Robust, 0.0);
-        let (robust, out) = run(Variant::Robust, RobustSettings::default().ratio_weight);
+        let (paper, _) = run(Variant::Paper, 0.0, false);
+        // The cues as they are, without the evidence test.
+        let (cross, _) = run(Variant::Robust, 0.0, false);
+        let (robust, out) = run(
+            Variant::Robust,
+            RobustSettings::default().ratio_weight,
+            false,
+        );
+        // The default: the same with the evidence test, which on this scene's random vertex colours (a
+        // brighter vertex within the misregistration radius of most pixels) keeps less of each highlight.
+        let (default, _) = run(
+            Variant::Robust,
+            RobustSettings::default().ratio_weight,
+            true,
+        );
         let angle = angle_degrees(out.chroma, scene.chroma);
         eprintln!(
             "RMSE to the true diffuse: input {before}, paper {paper}, robust {robust} \
-             (cross-view cue alone {cross}); C {angle:.2}°"
+             (cross-view cue alone {cross}; with the evidence test {default}); C {angle:.2}°"
+        );
+        // The evidence test only ever takes removal away: the default lies between the input and the cues.
+        assert!(default < 0.9 * before, "{default} vs input {before}");
+        assert!(
+            default >= robust - 1e-6,
+            "{default} vs the cues without the test {robust}"
         );
         // The cross-view cue alone removes most of the highlight. This scene's vertices have random colours,
         // which the intensity-ratio cue misjudges (its clusters mix them): uncapped, it would call part of

@@ -340,7 +340,7 @@ pub struct RunArgs {
     pub evidence_off_line: f64,
     /// Robust variant, evidence test: how far (pixels) the mesh may misregister texture; a pixel is a
     /// highlight only if it is brighter than the diffuse of every pixel that near. `auto`: 0.3 % of the
-    /// image's larger side (2 px at 640 × 480).
+    /// image's larger side, at least 2 px (2 px at 640 × 480, 18 at 6000 × 4000).
     #[arg(long, value_name = "PX", default_value = "auto", value_parser = parse_misregistration)]
     pub misregistration_px: MisregistrationArg,
     /// Robust variant, evidence test: the confidence of the pixels over the threshold spreads to their

@@ -39,8 +39,13 @@ use crate::samples::ViewSamples;
 pub const DEFAULT_NOISE_Z: f64 = 3.0;
 /// The default weight `κ` of the residual off the light's colour line against the evidence.
 pub const DEFAULT_OFF_LINE: f64 = 1.0;
-/// The default misregistration radius, as a share of the image's larger side (2 px at 640 × 480).
+/// The default misregistration radius, as a share of the image's larger side, and at least
+/// [`MIN_AUTO_RADIUS`] pixels (2 px at 640 × 480, 18 px at 6000 × 4000).
 pub const DEFAULT_RADIUS_SHARE: f64 = 0.003;
+/// The least default misregistration radius in pixels: a mesh from the sparse points, or one shifted by
+/// 2 px, misregisters silhouettes by that much whatever the image's size (on the suite's 300 × 400 matte
+/// family, 1 px left 0.7 % of the frame changed by more than 8/255, 2 px 0.4 %; EVALUATION.md).
+pub const MIN_AUTO_RADIUS: f64 = 2.0;
 /// The default spread of the confidence, as a multiple of the misregistration radius.
 pub const DEFAULT_SPREAD: f64 = 1.0;
 /// Most samples the gains and the spread are estimated from (every k-th sample of the view).
@@ -63,7 +68,8 @@ pub struct EvidenceSettings {
     pub noise_z: f64,
     /// The weight `κ` of the residual off the light's colour line.
     pub off_line: f64,
-    /// The misregistration radius in pixels; `None`: [`DEFAULT_RADIUS_SHARE`] of the larger side.
+    /// The misregistration radius in pixels; `None`: [`DEFAULT_RADIUS_SHARE`] of the larger side, at least
+    /// [`MIN_AUTO_RADIUS`].
     pub radius_px: Option<f64>,
     /// The blur (standard deviation, as a multiple of the radius) that spreads the confidence of the samples
     /// over the threshold to their neighbours (0: none).
@@ -93,7 +99,7 @@ impl EvidenceSettings {
     pub fn radius_for(&self, width: u32, height: u32) -> usize {
         let r = self
             .radius_px
-            .unwrap_or(DEFAULT_RADIUS_SHARE * f64::from(width.max(height)));
+            .unwrap_or((DEFAULT_RADIUS_SHARE * f64::from(width.max(height))).max(MIN_AUTO_RADIUS));
         r.round().max(1.0) as usize
     }
 
