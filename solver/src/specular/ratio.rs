@@ -42,7 +42,7 @@ pub const RATIO_CAP_FLOOR: f32 = 0.05;
 /// The ratio cue `ratio` capped by the cross-view cue `cross` of the same pixel: `min(ratio, k·cross + b)`.
 ///
 /// ```
-/// use hlr_solver::ratio_cue::ratio_capped_by_cross;
+/// use hlr_solver::specular::ratio::ratio_capped_by_cross;
 /// assert_eq!(ratio_capped_by_cross(0.02, 0.0), 0.02); // below the floor: kept
 /// assert!((ratio_capped_by_cross(0.5, 0.1) - 0.35).abs() < 1e-6); // capped at 3 · 0.1 + 0.05
 /// ```
