@@ -133,6 +133,10 @@ def test_real_capture_from_photographs_alone(hlr, tmp_path):
     assert np.mean(mean_abs) < 1.5, mean_abs
     # Something is removed: the eyes' highlights are confident somewhere.
     assert confident > 100, confident
+    # report.json says what the test found per view: gains within the bound, and the confident pixels.
+    views = json.loads((tmp_path / "W-clean/hlr/report.json").read_text())["views"]
+    assert all(0.25 <= g <= 4 for v in views for g in v["evidence"]["gains"]), views
+    assert sum(v["evidence"]["confident_pixels"] for v in views) > 100
     # The photographs were only read.
     assert sorted(x.name for x in REAL.iterdir()) == [f"et{i:03d}.jpg" for i in range(9)]
 

@@ -40,7 +40,9 @@ use crate::samples::{
     ViewImage, ViewSamples,
 };
 use crate::sh::{sh_basis, SH_COUNT};
-use crate::specular::evidence::{confidence_of, saturated_excess, EvidenceSettings, ViewEvidence};
+use crate::specular::evidence::{
+    confidence_of, saturated_excess, EvidenceSettings, EvidenceSummary, ViewEvidence,
+};
 use crate::specular::fusion::view_specular;
 use crate::subdivide::{levels_for_pixels_per_vertex, raster_of_subdivided, subdivided};
 
@@ -359,6 +361,8 @@ pub struct ViewSeparation {
     /// Per pixel, the confidence that it holds a highlight (0-255; [`crate::specular::evidence`]); empty
     /// where the evidence test did not run (the paper's variant, `--evidence off`).
     pub confidence: Vec<u8>,
+    /// What the evidence test found in the view, where it ran.
+    pub evidence: Option<EvidenceSummary>,
     /// Pixels that see the mesh.
     pub covered: usize,
     /// Pixels in Ω_j (covered, not saturated).
@@ -368,7 +372,7 @@ pub struct ViewSeparation {
 }
 
 /// A view's size and pixel counts: what stays of a [`ViewSeparation`] once its images are handed over.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ViewCounts {
     /// Width in pixels.
     pub width: u32,
@@ -380,6 +384,8 @@ pub struct ViewCounts {
     pub usable: usize,
     /// Covered pixels left out as saturated or not finite.
     pub saturated: usize,
+    /// What the evidence test found in the view, where it ran.
+    pub evidence: Option<EvidenceSummary>,
 }
 
 impl ViewSeparation {
@@ -391,6 +397,7 @@ impl ViewSeparation {
             covered: self.covered,
             usable: self.usable,
             saturated: self.saturated,
+            evidence: self.evidence,
         }
     }
 
@@ -1508,6 +1515,7 @@ fn view_output<T: Copy + Into<f64> + Sync>(
         diffuse: diffuse_image,
         on_mesh,
         confidence,
+        evidence: evidence.map(|(e, _)| e.summary()),
         covered: view.covered,
         usable: view.len(),
         saturated: view.saturated.pixel.len(),
@@ -2030,6 +2038,7 @@ mod tests {
             diffuse: Vec::new(),
             on_mesh: Vec::new(),
             confidence: Vec::new(),
+            evidence: None,
             covered: 0,
             usable: 0,
             saturated: 0,

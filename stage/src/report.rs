@@ -106,6 +106,8 @@ struct ViewRecord {
     covered: u64,
     usable: u64,
     saturated: u64,
+    /// The evidence test's per-channel gains and confident pixels, where it ran.
+    evidence: Option<([f64; 3], u64)>,
 }
 
 /// An input image the run found damaged and copied through unchanged (`--skip-bad-images`).
@@ -174,6 +176,14 @@ fn run_record_from(root: &Path) -> Result<RunRecord> {
                 covered: count("covered"),
                 usable: count("usable"),
                 saturated: count("saturated"),
+                evidence: v.get("evidence").and_then(|e| {
+                    let g = e.get("gains")?.as_array()?;
+                    let gain = |k: usize| g.get(k).and_then(Value::as_f64);
+                    Some((
+                        [gain(0)?, gain(1)?, gain(2)?],
+                        e.get("confident_pixels")?.as_u64()?,
+                    ))
+                }),
             })
         })
         .collect::<Result<Vec<_>>>()?;
@@ -774,6 +784,14 @@ fn page_from(
             "<span style=\"color:#666\">{} px on the mesh, {} used, {} saturated</span>",
             v.covered, v.usable, v.saturated
         );
+        if let Some((g, confident)) = v.evidence {
+            let _ = write!(
+                h,
+                "<br><span style=\"color:#666\">evidence: gains {:.2} / {:.2} / {:.2}, {confident} px \
+                 confident (hlr/confidence/)</span>",
+                g[0], g[1], g[2]
+            );
+        }
         for prob in &p.problems {
             let _ = write!(h, "<div class=\"problems\">{}</div>", escape(prob));
         }

@@ -923,6 +923,11 @@ fn report_json(
             "covered": vs.covered,
             "usable": vs.usable,
             "saturated": vs.saturated,
+            "evidence": vs.evidence.map(|e| json!({
+                "gains": e.gains,
+                "noise": e.noise,
+                "confident_pixels": e.confident,
+            })),
         })).collect::<Vec<_>>(),
         "skipped_images": skipped.iter().map(|s| json!({
             "name": rec.images[s.image_index].name,

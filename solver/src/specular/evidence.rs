@@ -122,7 +122,27 @@ pub struct ViewEvidence {
     pub confidence: Vec<f32>,
 }
 
+/// What a view's evidence test found, in a few numbers (for `report.json` and the report page).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct EvidenceSummary {
+    /// The view's gain per channel.
+    pub gains: [f32; 3],
+    /// The threshold `τ` (linear, along the unit `C`).
+    pub noise: f32,
+    /// Samples whose confidence is at least one half.
+    pub confident: usize,
+}
+
 impl ViewEvidence {
+    /// The view's gains, threshold and count of confident samples.
+    pub fn summary(&self) -> EvidenceSummary {
+        EvidenceSummary {
+            gains: self.gains,
+            noise: self.noise,
+            confident: self.confidence.iter().filter(|&&c| c >= 0.5).count(),
+        }
+    }
+
     /// The cross-view `g` of each sample limited by the evidence: `min(g, e⁺) · confidence`.
     pub fn gated(&self, g: &[f32]) -> Vec<f32> {
         g.par_iter()
