@@ -186,7 +186,7 @@ fn estimate_stride(n: usize) -> usize {
 }
 
 /// The view's gain per channel: the median over its samples of `I / D`, where `D` is neither too dark to
-/// say anything nor `I` near clipping; 1 where no sample qualifies. Kept within a factor [`GAIN_BOUND`].
+/// say anything nor `I` near clipping; 1 where no sample qualifies. Kept within a factor of 4 either way.
 pub fn view_gains(view: &ViewSamples, diffuse: &[[f32; 3]]) -> [f32; 3] {
     let stride = estimate_stride(view.len());
     let mut ratios: [Vec<f32>; 3] = Default::default();

@@ -1,10 +1,10 @@
 //! The specular cues of the robust variant and their fusion, one file a cue.
 //!
-//! - [`evidence`]: what makes a pixel darker at all: per-view gains, a misregistration-tolerant excess along
+//! - [`crate::specular::evidence`]: what makes a pixel darker at all: per-view gains, a misregistration-tolerant excess along
 //!   the light's colour, a noise threshold; the per-pixel confidence.
-//! - [`ratio`]: the single-image intensity ratio (Shen 2013) under the multi-view light colour, which sees the
+//! - [`crate::specular::ratio`]: the single-image intensity ratio (Shen 2013) under the multi-view light colour, which sees the
 //!   sheen every view shares.
-//! - [`fusion`]: the removed specular of a view from the cross-view `g` of [`crate::robust`] and the two above.
+//! - [`crate::specular::fusion`]: the removed specular of a view from the cross-view `g` of [`crate::robust`] and the two above.
 
 pub mod evidence;
 pub mod fusion;
