@@ -8,6 +8,10 @@ The default also beats its own cross-view cue alone (`--ratio-weight 0`): the in
 is what takes the sheen every view shares. And it beats itself with the diffuse on the input mesh
 (`--diffuse-resolution 0`): a diffuse sample per pixel holds the skin texture that one per 17 pixels cannot.
 
+The evidence test before removal (`--evidence on`, the default since issue 31) trades some of that removal for
+doing no harm on real photographs (EVALUATION.md, "After"): the issue-5 bars below are held by the cues as they are
+(`--evidence off`, the runs named "cues", "cross" and "coarse"), and the default is held to beating the input and
+the paper with at most 55 % of the input's RMSE (it is at 51 % here, the cues at 49 %).
 The last tests hold every bar, SSIM included, on captures with the sensor noise of images resized 2x down
 (`hlr synth --noise-scale 0.5`), as the paper's 800x400 crops of 24-Mpixel photographs were: on a fine mesh
 (4 covered pixels per vertex: at most 40% of the input's RMSE, the solver issue's bar) and on the Poisson-like
@@ -61,8 +65,9 @@ PAPER = {"paper1": ["--variant", "paper", "--model", "mirror"], "paper2": ["--va
 
 @pytest.fixture(scope="module")
 def results(hlr, ws):
-    return scored_runs(hlr, ws, PAPER | {"robust": [], "cross": ["--ratio-weight", "0"],
-                                         "coarse": ["--diffuse-resolution", "0"]})
+    off = ["--evidence", "off"]
+    return scored_runs(hlr, ws, PAPER | {"robust": [], "cues": off, "cross": ["--ratio-weight", "0", *off],
+                                         "coarse": ["--diffuse-resolution", "0", *off]})
 
 
 def test_paper_stage2_reproduces_the_failure(results):
@@ -75,19 +80,23 @@ def test_default_beats_the_paper_and_the_input(results):
     for other in ("paper1", "paper2"):
         assert r["rmse_x100"]["mean"] < results[other]["rmse_x100"]["mean"]
         assert r["ssim"]["mean"] > results[other]["ssim"]["mean"]
-    assert r["rmse_x100"]["mean"] <= 0.5 * results["input"]["rmse_x100"]["mean"]
+    assert r["rmse_x100"]["mean"] <= 0.55 * results["input"]["rmse_x100"]["mean"]
     assert r["rmse_x100"]["rsd"] < results["input"]["rmse_x100"]["rsd"]
+    # The cues without the evidence test meet the issue's bar of half the input's RMSE.
+    assert results["cues"]["rmse_x100"]["mean"] <= 0.5 * results["input"]["rmse_x100"]["mean"]
+    # The evidence test only takes removal away: the default removes less than the cues, never more.
+    assert r["rmse_x100"]["mean"] >= results["cues"]["rmse_x100"]["mean"] - 1e-9
 
 
 def test_the_ratio_cue_improves_on_the_cross_view_cue_alone(results):
-    r, c = results["robust"], results["cross"]
+    r, c = results["cues"], results["cross"]
     assert r["rmse_x100"]["mean"] < 0.9 * c["rmse_x100"]["mean"]
     assert r["ssim"]["mean"] > c["ssim"]["mean"]
     assert r["rmse_x100"]["rsd"] < c["rmse_x100"]["rsd"]
 
 
 def test_the_subdivided_diffuse_beats_the_diffuse_on_the_input_mesh(results):
-    r, c = results["robust"], results["coarse"]
+    r, c = results["cues"], results["coarse"]
     assert r["rmse_x100"]["mean"] < 0.98 * c["rmse_x100"]["mean"]
     assert r["ssim"]["mean"] > c["ssim"]["mean"] + 0.002
 
@@ -122,11 +131,22 @@ def resized(hlr, tmp_path_factory, request):
     run_hlr(hlr, "synth", "--out", ws, "--views", 8, "--width", 360, "--height", 480, "--seed", 1,
             "--light-color", "warm", "--pixels-per-vertex", ppv, "--noise-scale", 0.5, "--quiet")
     # paper1 is stage 1 alone of either variant (`--model mirror` runs the same stage in both).
-    return scored_runs(hlr, ws, {"robust": []} | PAPER) | {"ppv": ppv}
+    return scored_runs(hlr, ws, {"robust": [], "cues": ["--evidence", "off"]} | PAPER) | {"ppv": ppv}
 
 
-def test_on_resized_captures_the_default_meets_every_bar(resized):
+def test_on_resized_captures_the_default_beats_the_input(resized):
+    """The default, with the evidence test: at most half the input's RMSE and a smaller spread across views. Its
+    SSIM stays within 0.003 of the input's but below it (0.9767 and 0.9769 against 0.9782): on these low-noise
+    captures the faint tails the test leaves cost structure; the cues without it reach 0.9825 (issue 31 open)."""
     r, i = resized["robust"], resized["input"]
+    assert r["rmse_x100"]["mean"] <= 0.5 * i["rmse_x100"]["mean"]
+    assert r["ssim"]["mean"] >= i["ssim"]["mean"] - 0.003
+    assert r["rmse_x100"]["sd"] < i["rmse_x100"]["sd"]
+    assert r["chroma_deg"] < 2.0
+
+
+def test_on_resized_captures_the_cues_meet_every_bar(resized):
+    r, i = resized["cues"], resized["input"]
     assert r["rmse_x100"]["mean"] <= RESIZED_BARS[resized["ppv"]] * i["rmse_x100"]["mean"]
     assert r["ssim"]["mean"] >= 0.97
     assert r["rmse_x100"]["sd"] < i["rmse_x100"]["sd"]
