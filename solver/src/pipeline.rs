@@ -1463,7 +1463,10 @@ fn view_output<T: Copy + Into<f64> + Sync>(
                 };
                 for s in range(&view.pixel) {
                     let x = (view.pixel[s] - lo) as usize;
-                    let d = gained(render3_at(view.vertex_ids(s), view.bary[s], diffuse));
+                    let d = match evidence {
+                        Some((e, _)) => e.diffuse[s].map(f64::from),
+                        None => render3_at(view.vertex_ids(s), view.bary[s], diffuse),
+                    };
                     let gs = g[s];
                     spec[x] = gs;
                     seen[x] = true;

@@ -347,6 +347,11 @@ pub struct RunArgs {
     /// neighbours within about this many misregistration radii (the tails of a lobe beside its core).
     #[arg(long, value_name = "S", default_value_t = hlr_solver::specular::evidence::DEFAULT_SPREAD)]
     pub evidence_spread: f64,
+    /// Robust variant, evidence test: block side of the regional evidence, as a share of the image's
+    /// larger side (0: off). A broad sheen below the per-pixel threshold still counts where the mean
+    /// excess over the 3 × 3 blocks around a pixel is over a third of the threshold.
+    #[arg(long, value_name = "SHARE", default_value_t = hlr_solver::specular::evidence::DEFAULT_REGION_SHARE)]
+    pub evidence_region: f64,
     /// Robust variant: rounds of the alternation (each pixel's `g`, then each vertex's diffuse) before the
     /// light's colour is estimated again from the residuals; the second pass, started from the first's
     /// diffuse, takes half as many (rounded up). Each round is one pass over every sample of every view:

@@ -617,6 +617,7 @@ fn settings_from_args(args: &RunArgs, encoding: Encoding, views: &[LoadedView]) 
             off_line: args.evidence_off_line,
             radius_px: args.misregistration_px.px(),
             spread: args.evidence_spread,
+            region: args.evidence_region,
         },
         stage1_grid: args.stage1_grid,
         optimizer: match args.optimizer {

@@ -48,6 +48,14 @@ pub const DEFAULT_RADIUS_SHARE: f64 = 0.003;
 pub const MIN_AUTO_RADIUS: f64 = 2.0;
 /// The default spread of the confidence, as a multiple of the misregistration radius.
 pub const DEFAULT_SPREAD: f64 = 1.0;
+/// The default block side of the regional evidence, as a share of the image's larger side (0: none).
+pub const DEFAULT_REGION_SHARE: f64 = 0.01;
+/// The least block side of the regional evidence in pixels.
+const MIN_REGION_BLOCK: usize = 3;
+/// The regional threshold as a share of the per-sample one: the mean over a 3 × 3 neighbourhood of blocks
+/// of `b²` samples each has a much smaller noise than one sample (its bias, the off-line term's mean of
+/// about 1.25 σ, is kept on purpose: matte surfaces stay below zero).
+const REGION_NOISE_SHARE: f32 = 1.0 / 3.0;
 /// Most samples the gains and the spread are estimated from (every k-th sample of the view).
 const ESTIMATE_SAMPLES: usize = 1 << 17;
 /// Gains are kept within `[1 / GAIN_BOUND, GAIN_BOUND]`.
@@ -74,6 +82,10 @@ pub struct EvidenceSettings {
     /// The blur (standard deviation, as a multiple of the radius) that spreads the confidence of the samples
     /// over the threshold to their neighbours (0: none).
     pub spread: f64,
+    /// The block side of the regional evidence, as a share of the image's larger side (0: none): a broad
+    /// sheen whose excess is below the per-sample threshold everywhere is still evidence where the mean
+    /// excess of the blocks around a sample is over a third of it.
+    pub region: f64,
 }
 
 impl Default for EvidenceSettings {
@@ -84,6 +96,7 @@ impl Default for EvidenceSettings {
             off_line: DEFAULT_OFF_LINE,
             radius_px: None,
             spread: DEFAULT_SPREAD,
+            region: DEFAULT_REGION_SHARE,
         }
     }
 }
@@ -103,6 +116,20 @@ impl EvidenceSettings {
         r.round().max(1.0) as usize
     }
 
+    /// The regional evidence's block side in pixels for an image of `width × height`; `None` where it is off.
+    ///
+    /// ```
+    /// use hlr_solver::specular::evidence::EvidenceSettings;
+    /// assert_eq!(EvidenceSettings::default().region_block(6000, 4000), Some(60));
+    /// assert_eq!(EvidenceSettings::default().region_block(400, 300), Some(4));
+    /// assert_eq!(EvidenceSettings { region: 0.0, ..Default::default() }.region_block(400, 300), None);
+    /// ```
+    pub fn region_block(&self, width: u32, height: u32) -> Option<usize> {
+        (self.region > 0.0).then(|| {
+            ((self.region * f64::from(width.max(height))).round() as usize).max(MIN_REGION_BLOCK)
+        })
+    }
+
     /// The standard deviation in pixels of the confidence's spread for an image of `width × height`.
     pub fn spread_px(&self, width: u32, height: u32) -> f64 {
         self.spread * self.radius_for(width, height) as f64
@@ -120,6 +147,10 @@ pub struct ViewEvidence {
     pub excess: Vec<f32>,
     /// The confidence of each sample that it holds a highlight, in `[0, 1]`.
     pub confidence: Vec<f32>,
+    /// The view's own diffuse `G ⊙ D` at each sample, rendered once here and read again by the fusion and
+    /// the output pass (rendering a sample reads three vertices at random: at 12 × 6000×4000 the three
+    /// renders of a sample had cost about 5 s).
+    pub diffuse: Vec<[f32; 3]>,
 }
 
 /// What a view's evidence test found, in a few numbers (for `report.json` and the report page).
@@ -289,10 +320,15 @@ fn square_max(image: &mut [f32], width: usize, radius: usize) {
 
 /// Blurred seed confidence at or above which a sample near a seed has its full confidence.
 const SPREAD_FULL: f32 = 0.1;
+/// Blurred seed confidence below which the spread gives nothing: one isolated seed (noise over the
+/// threshold, about one sample in a thousand) blurs to `1 / (2π σ²)`, 0.04 at σ = 2 px, and without
+/// this floor lent 0.4 to a disc around it (on the suite's matte captures a third of the frame got some
+/// confidence, and a code or so was taken off it).
+const SPREAD_FLOOR: f32 = 0.05;
 
 /// The seeds' confidence spread to the samples within a few `sigma` pixels of them: a lobe's tails hold
 /// less than the threshold but lie beside its core, where isolated noise has no neighbours.
-/// `max(seed, min(1, blur(seed) / SPREAD_FULL))`.
+/// `max(seed, clamp((blur(seed) − SPREAD_FLOOR) / (SPREAD_FULL − SPREAD_FLOOR), 0, 1))`.
 fn spread_confidence(view: &ViewSamples, seeds: Vec<f32>, sigma: f64) -> Vec<f32> {
     if sigma <= 0.0 {
         return seeds;
@@ -301,8 +337,53 @@ fn spread_confidence(view: &ViewSamples, seeds: Vec<f32>, sigma: f64) -> Vec<f32
     seeds
         .into_par_iter()
         .zip(near)
-        .map(|(s, n)| s.max((n / SPREAD_FULL).min(1.0)))
+        .map(|(s, n)| s.max(((n - SPREAD_FLOOR) / (SPREAD_FULL - SPREAD_FLOOR)).clamp(0.0, 1.0)))
         .collect()
+}
+
+/// The mean of `values` over the 3 × 3 blocks of side `block` pixels around each sample (the sample's own
+/// block and its eight neighbours), and how many samples that mean is over.
+///
+/// Block sums instead of a Gaussian blur: the blur's cost grows with its width, and at 6000 × 4000 a
+/// region is a hundred pixels across; the sums cost one pass over the samples whatever the block.
+pub fn block_means(view: &ViewSamples, values: &[f32], block: usize) -> Vec<(f32, u32)> {
+    let width = view.width as usize;
+    let block = block.max(1);
+    let gw = width.div_ceil(block).max(1);
+    let gh = (view.height as usize).div_ceil(block).max(1);
+    let mut sum = vec![0.0f64; gw * gh];
+    let mut count = vec![0u32; gw * gh];
+    let cell = |p: u32| {
+        let p = p as usize;
+        (p / width / block) * gw + (p % width) / block
+    };
+    for (&p, &v) in view.pixel.iter().zip(values) {
+        let c = cell(p);
+        sum[c] += f64::from(v);
+        count[c] += 1;
+    }
+    // The 3 × 3 neighbourhood of each block.
+    let mut near = vec![(0.0f32, 0u32); gw * gh];
+    for by in 0..gh {
+        for bx in 0..gw {
+            let (mut s, mut n) = (0.0f64, 0u32);
+            for y in by.saturating_sub(1)..(by + 2).min(gh) {
+                for x in bx.saturating_sub(1)..(bx + 2).min(gw) {
+                    s += sum[y * gw + x];
+                    n += count[y * gw + x];
+                }
+            }
+            near[by * gw + bx] = (
+                if n > 0 {
+                    (s / f64::from(n)) as f32
+                } else {
+                    0.0
+                },
+                n,
+            );
+        }
+    }
+    view.pixel.par_iter().map(|&p| near[cell(p)]).collect()
 }
 
 /// The samples' bounding box `(x0, y0, x1, y1)`, exclusive ends; `None` without samples.
@@ -331,27 +412,32 @@ pub fn evidence_from_view(
     let n = view.len();
     let c = chroma.map(|x| x as f32);
     let dot = |a: [f32; 3]| a[0] * c[0] + a[1] * c[1] + a[2] * c[2];
-    // The gained diffuse along C at every sample, and the residual's parts along and off C.
-    let parts: Vec<(f32, f32, f32)> = (0..n)
+    // The gained diffuse at every sample, rendered once; the residual's parts along and off C follow from it.
+    let gained: Vec<[f32; 3]> = (0..n)
         .into_par_iter()
         .with_min_len(4096)
         .map(|s| {
             let d = render3_at(view.vertex_ids(s), view.bary[s], diffuse);
-            let dg = [0, 1, 2].map(|k| d[k] as f32 * gains[k]);
-            let i = view.rgb(s);
-            let r = [i[0] - dg[0], i[1] - dg[1], i[2] - dg[2]];
-            let along = dot(r);
-            let off = [0, 1, 2].map(|k| r[k] - along * c[k]);
-            let off = (off[0] * off[0] + off[1] * off[1] + off[2] * off[2]).sqrt();
-            (dot(dg), along, off)
+            [0, 1, 2].map(|k| d[k] as f32 * gains[k])
         })
         .collect();
+    let parts = |s: usize| {
+        let dg = gained[s];
+        let i = view.rgb(s);
+        let r = [i[0] - dg[0], i[1] - dg[1], i[2] - dg[2]];
+        let along = dot(r);
+        let off = [0, 1, 2].map(|k| r[k] - along * c[k]);
+        (
+            along,
+            (off[0] * off[0] + off[1] * off[1] + off[2] * off[2]).sqrt(),
+        )
+    };
     // The threshold: z times the noise of one axis of the residual, measured off the light's colour line,
     // where no highlight is (the residual along C holds the highlights themselves: on a face whose sheen
     // covers half the frame its spread is mostly signal). The length of two axes' Gaussian noise of σ
     // has its median at σ √(2 ln 2).
     let stride = estimate_stride(n);
-    let mut off: Vec<f32> = parts.iter().step_by(stride).map(|p| p.2).collect();
+    let mut off: Vec<f32> = (0..n).step_by(stride).map(|s| parts(s).1).collect();
     let sigma = median(&mut off).unwrap_or(0.0) / (2.0 * std::f32::consts::LN_2).sqrt();
     let noise = (settings.noise_z as f32 * sigma).max(MIN_NOISE);
     // The brightest gained diffuse near each sample: a running maximum over the samples' bounding box.
@@ -365,8 +451,8 @@ pub fn evidence_from_view(
             let p = p as usize;
             (p / width - y0) * bw + (p % width - x0)
         };
-        for (s, part) in parts.iter().enumerate() {
-            map[local(view.pixel[s])] = part.0;
+        for (&p, dg) in view.pixel.iter().zip(&gained) {
+            map[local(p)] = dot(*dg);
         }
         square_max(&mut map, bw, radius);
         let kappa = settings.off_line as f32;
@@ -375,7 +461,7 @@ pub fn evidence_from_view(
             .enumerate()
             .with_min_len(4096)
             .for_each(|(s, e)| {
-                let (_, along, off) = parts[s];
+                let (along, off) = parts(s);
                 let brightest = map[local(view.pixel[s])];
                 let i_along = dot(view.rgb(s));
                 // The pixel's own diffuse is in the window: the excess is at most the residual along C.
@@ -387,12 +473,34 @@ pub fn evidence_from_view(
         .par_iter()
         .map(|&e| confidence_of(e, noise))
         .collect();
-    let confidence = spread_confidence(view, seeds, settings.spread_px(view.width, view.height));
+    let mut confidence =
+        spread_confidence(view, seeds, settings.spread_px(view.width, view.height));
+    // The regional evidence: where the blocks around a sample hold a mean excess over a third of the
+    // threshold (and are at least half full), the sample's excess and confidence are at least theirs.
+    if let Some(block) = settings.region_block(view.width, view.height) {
+        let tau = noise * REGION_NOISE_SHARE;
+        let least = (9 * block * block / 2) as u32;
+        let regional = block_means(view, &excess, block);
+        excess
+            .par_iter_mut()
+            .zip(confidence.par_iter_mut())
+            .zip(regional)
+            .for_each(|((e, c), (mean, n))| {
+                if n >= least {
+                    let rc = confidence_of(mean, tau);
+                    if rc > 0.0 {
+                        *e = e.max(mean);
+                        *c = c.max(rc);
+                    }
+                }
+            });
+    }
     ViewEvidence {
         gains,
         noise,
         excess,
         confidence,
+        diffuse: gained,
     }
 }
 
@@ -587,6 +695,83 @@ mod tests {
         let gated = evidence_from_view(&view, &diffuse, WHITE, &settings).gated(&cross);
         let mean = gated.iter().sum::<f32>() / view.len() as f32;
         assert!(mean < 0.01, "mean removed {mean}");
+    }
+
+    #[test]
+    fn block_means_average_the_three_by_three_blocks_around_a_sample() {
+        let problem = problem_with_random_images(7, 3, 1, 96);
+        let view = &problem.views[0];
+        // A value equal to the sample's column: the neighbourhood's mean is its middle block's centre column.
+        let values: Vec<f32> = view.pixel.iter().map(|&p| (p % 96) as f32).collect();
+        let means = block_means(view, &values, 4);
+        for (s, &(mean, n)) in means.iter().enumerate() {
+            let (x, y) = ((view.pixel[s] % 96) as usize, (view.pixel[s] / 96) as usize);
+            // Only where the 3 × 3 blocks are wholly inside the image and covered.
+            let (bx, by) = (x / 4, y / 4);
+            if n == 144 && bx >= 1 && by >= 1 && bx <= 22 && by <= 22 {
+                let centre = (4 * bx) as f32 + 1.5;
+                assert!(
+                    (mean - centre).abs() < 1e-3,
+                    "{mean} against {centre} at ({x}, {y})"
+                );
+            }
+            assert!(n >= 1 && n <= 144);
+        }
+        assert!(means.iter().any(|&(_, n)| n == 144));
+    }
+
+    #[test]
+    fn a_broad_sheen_under_the_pixel_threshold_is_regional_evidence() {
+        // A flat diffuse, noise of ±0.01 a channel (σ ≈ 0.006), and a sheen of 0.025 along C over a disc of
+        // 18 px (a minority of the view's samples, so that the view's gains do not take it for exposure):
+        // each pixel's excess, once the off-line residual (about 1.25 σ) is taken off, is mostly under its
+        // threshold of 3 σ; the mean over the blocks around it is over a third of that.
+        let problem = problem_with_random_images(7, 3, 1, 96);
+        let diffuse = vec![[0.4f32, 0.3, 0.25]; problem.vertex_count()];
+        let mut view = problem.views[0].clone();
+        let in_disc = |p: u32| {
+            let (x, y) = ((p % 96) as f32 - 48.0, (p / 96) as f32 - 48.0);
+            x * x + y * y < 324.0
+        };
+        let c = WHITE.map(|x| x as f32);
+        let mut rng = Rng::new(5);
+        let colours = (0..view.len())
+            .map(|s| {
+                let h = if in_disc(view.pixel[s]) { 0.025 } else { 0.0 };
+                let d = render3_at(view.vertex_ids(s), view.bary[s], &diffuse);
+                [0, 1, 2].map(|k| d[k] as f32 + h * c[k] + rng.range(-0.01, 0.01) as f32)
+            })
+            .collect();
+        view.colours = SampleColours::Linear(colours);
+        let cross = vec![0.025f32; view.len()];
+        let mean_over = |gated: &[f32], inside: bool| {
+            let (mut sum, mut n) = (0.0f32, 0usize);
+            for (s, &g) in gated.iter().enumerate() {
+                if in_disc(view.pixel[s]) == inside {
+                    sum += g;
+                    n += 1;
+                }
+            }
+            sum / n.max(1) as f32
+        };
+        let with =
+            evidence_from_view(&view, &diffuse, WHITE, &EvidenceSettings::default()).gated(&cross);
+        let without = EvidenceSettings {
+            region: 0.0,
+            ..Default::default()
+        };
+        let without = evidence_from_view(&view, &diffuse, WHITE, &without).gated(&cross);
+        let (inside, outside) = (mean_over(&with, true), mean_over(&with, false));
+        // A third of the sheen or more goes (the cap is the regional mean excess, under the sheen by the
+        // off-line term's mean); the per-pixel test alone keeps almost all of it.
+        assert!(inside > 0.006, "inside {inside}");
+        assert!(outside < 0.002, "outside {outside}");
+        assert!(
+            mean_over(&without, true) < 0.25 * inside,
+            "per-pixel test alone {}",
+            mean_over(&without, true)
+        );
+        assert!(mean_over(&without, false) <= outside + 1e-4);
     }
 
     #[test]

@@ -9,7 +9,6 @@ use rayon::prelude::*;
 
 use super::evidence::{chroma_trust, evidence_from_view, EvidenceSettings, ViewEvidence};
 use super::ratio::{ratio_capped_by_cross, ratio_specular_from_image};
-use crate::model::render3_at;
 use crate::robust::blurred_over_samples;
 use crate::samples::{ViewImage, ViewSamples};
 
@@ -43,13 +42,10 @@ pub fn view_specular(
         }
     };
     let trust: Option<Vec<f32>> = found.as_ref().map(|e| {
-        (0..view.len())
-            .into_par_iter()
+        e.diffuse
+            .par_iter()
             .with_min_len(4096)
-            .map(|s| {
-                let d = render3_at(view.vertex_ids(s), view.bary[s], diffuse);
-                chroma_trust(e.gained(d), chroma)
-            })
+            .map(|d| chroma_trust(d.map(f64::from), chroma))
             .collect()
     });
     let g = fused_specular(view, cross, &ratio, ratio_weight, trust.as_deref());
