@@ -25,70 +25,9 @@ import hlr_loop  # noqa: E402
 
 MAX_VERTICES = 20_000
 
-PLY_TYPES = {"float": "<f4", "float32": "<f4", "double": "<f8", "float64": "<f8", "uchar": "u1", "uint8": "u1",
-             "char": "i1", "int8": "i1", "ushort": "<u2", "short": "<i2", "int": "<i4", "int32": "<i4",
-             "uint": "<u4", "uint32": "<u4"}
-
-
-def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (N, 3) and triangles (M, 3) of a binary little-endian PLY (COLMAP's and hlr synth's meshes);
-    anything else is an error naming the file."""
-    data = Path(path).read_bytes()
-    end = data.find(b"end_header\n")
-    if not data.startswith(b"ply") or end < 0:
-        raise SystemExit(f"dense_check: {path}: not a PLY file")
-    header = data[:end].decode("ascii", "replace").splitlines()
-    if "format binary_little_endian 1.0" not in header:
-        raise SystemExit(f"dense_check: {path}: not a binary little-endian PLY")
-    elements = []
-    for line in header:
-        w = line.split()
-        if w and w[0] == "element":
-            elements.append((w[1], int(w[2]), []))
-        elif w and w[0] == "property":
-            elements[-1][2].append(w[1:])
-    offset, verts, faces = end + len(b"end_header\n"), None, np.zeros((0, 3), np.int64)
-    for name, count, props in elements:
-        if name == "vertex":
-            dt = np.dtype([(p[-1], PLY_TYPES[p[0]]) for p in props])
-            a = np.frombuffer(data, dt, count, offset)
-            verts = np.stack([a["x"], a["y"], a["z"]], 1).astype(np.float64)
-        elif name == "face" and len(props) == 1 and props[0][0] == "list":
-            _, ctype, itype, _ = props[0]
-            dt = np.dtype([("n", PLY_TYPES[ctype]), ("v", PLY_TYPES[itype], 3)])
-            a = np.frombuffer(data, dt, count, offset)
-            if count and not (a["n"] == 3).all():
-                raise SystemExit(f"dense_check: {path}: faces that are not triangles")
-            faces = a["v"].astype(np.int64)
-        else:
-            raise SystemExit(f"dense_check: {path}: PLY element '{name}' is not read here")
-        offset += dt.itemsize * count
-    if verts is None:
-        raise SystemExit(f"dense_check: {path}: no vertices")
-    return verts, faces
-
-
-def point_triangle_distance(p, a, b, c):
-    """Exact distance of points p (..., 3) to triangles (a, b, c) (broadcasting; Ericson's closest point)."""
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
-    bp = p - b
-    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
-    cp = p - c
-    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
-    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
-    denom = np.where(va + vb + vc == 0, 1e-300, va + vb + vc)
-    v, w = vb / denom, vc / denom
-    q = a + v[..., None] * ab + w[..., None] * ac  # inside: the projection onto the plane
-
-    def seg(x, y):
-        xy = y - x
-        t = np.clip(((p - x) * xy).sum(-1) / np.maximum((xy * xy).sum(-1), 1e-300), 0.0, 1.0)
-        return np.linalg.norm(p - (x + t[..., None] * xy), axis=-1)
-
-    inside = (va >= 0) & (vb >= 0) & (vc >= 0)
-    edges = np.minimum(np.minimum(seg(a, b), seg(b, c)), seg(c, a))
-    return np.where(inside, np.linalg.norm(p - q, axis=-1), edges)
+# The PLY reader and the exact point-to-triangle distance are the loop table's (scripts/hlr_loop.py).
+read_mesh = hlr_loop.read_mesh
+point_triangle_distance = hlr_loop.point_triangle_distance
 
 
 def mean_distance(points: np.ndarray, verts: np.ndarray, faces: np.ndarray, k: int = 8,
