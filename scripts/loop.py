@@ -13,7 +13,8 @@ CUDA; --dense none keeps the input mesh in every round. Same layout as loop.sh (
 L/round_N/{clean,database.db,sparse,dense,eval.json,stats.json,pycolmap.log}, L/table.md, L/settings.txt; a
 round is written to round_N.partial and renamed when complete, and a rerun goes on from the last complete round.
 Beyond loop.sh's table, every record holds the colour spread and the points with track length >= 3
-(scripts/hlr_loop.py). The databases are copies of W/database.db with the features cleared; pycolmap 4.x
+(scripts/hlr_loop.py); on an hlr synth workspace, as in loop.sh, the mean distance of the round's meshes (used
+and made) to W/ground_truth/mesh.ply. The databases are copies of W/database.db with the features cleared; pycolmap 4.x
 upgrades a copy of a COLMAP 3.8 database to the 4.x schema (hlr reads both). The functions below can be
 called from Python: `run_loop(...)`, `second_pass(...)`.
 """
@@ -316,9 +317,13 @@ def run_loop(workspace: Path, iterations: int, *, mesh: Path | None = None, out:
         stats = hlr_loop.model_stats(rec)
         stats.update(hlr_loop.spread_parts(rec, pass_images, images, hlr_loop.ground_truth_diffuse(ws)))
         final_images = str(pass_images).replace(str(part), str(final), 1)
+        made = part / "dense/meshed-poisson.ply"
+        true_mesh = ws / "ground_truth/mesh.ply"
         record = hlr_loop.make_record(n, final_images, str(used_model), stats, report=report, ev=ev,
                                       mesh=str(mesh_used) if mesh_used else None, mesh_source=mesh_source,
-                                      seconds=round(time.monotonic() - t0, 1))
+                                      seconds=round(time.monotonic() - t0, 1),
+                                      mesh_made=str(made) if n > 0 and made.is_file() else None,
+                                      true_mesh=str(true_mesh) if true_mesh.is_file() else None)
         if dense_made is not None:
             record["dense"] = dense_made
         (part / "stats.json").write_text(json.dumps(record, indent=1) + "\n")

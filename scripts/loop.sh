@@ -40,7 +40,9 @@ Outputs, per round N in L/round_N/: clean/ (hlr run's workspace; round >= 1), da
 second pass), dense/ (the round's new mesh: dense stereo with CUDA, else sparse-points.ply, meshed-poisson.ply
 and its origin record), eval.json (hlr eval, where W/ground_truth exists), model_analyzer.txt,
 stats.json, colmap.log (every command line and its output). L/table.md: registered images, points, mean track
-length, mean reprojection error (model_analyzer), the hlr objective and the hlr eval scores, per round.
+length, mean reprojection error (model_analyzer), the mesh used and made (vertices; on an hlr synth workspace
+their mean distance to W/ground_truth/mesh.ply in mm, where $PYTHON has numpy), the hlr objective and the hlr
+eval scores, per round.
 Needs COLMAP (`colmap` on PATH or $COLMAP), hlr, and python3 (standard library only; $PYTHON to choose one).
 EOF
 }
@@ -121,6 +123,9 @@ database=$(json_get "$loop/inspect.json" database.path 2>/dev/null) \
 input_mesh=$(json_get "$loop/inspect.json" mesh.path 2>/dev/null) \
   || die "$ws: no mesh found (W/dense/meshed-poisson.ply or meshed-delaunay.ply): pass --mesh PATH"
 gt=""; [ -d "$ws/ground_truth/diffuse" ] && gt=$ws/ground_truth
+# An hlr synth workspace's true mesh (in W's frame, which every pass keeps): each record gets the mean distance of
+# the round's meshes to it (hlr_loop.py record --true-mesh; needs numpy in $PYTHON, else a line says so).
+true_mesh_args=(); [ -f "$ws/ground_truth/mesh.ply" ] && true_mesh_args=(--true-mesh "$ws/ground_truth/mesh.ply")
 
 colmap_cuda
 gpu=0; [ "$CUDA" = yes ] && gpu=1
@@ -211,7 +216,8 @@ for ((n = 0; n <= iters; n++)); do
       eval_args=(--eval "$dir/eval.json")
     fi
     "$PY" "$HERE/hlr_loop.py" record --round 0 --images "$images" --model "$model" \
-      --analyzer "$dir/model_analyzer.txt" "${eval_args[@]}" --seconds $((SECONDS - t0)) --out "$dir/stats.json"
+      --analyzer "$dir/model_analyzer.txt" "${eval_args[@]}" "${true_mesh_args[@]}" --seconds $((SECONDS - t0)) \
+      --out "$dir/stats.json"
   else
     prev=$loop/round_$((n - 1))
     round_mesh=$input_mesh mesh_source=input
@@ -237,10 +243,12 @@ for ((n = 0; n <= iters; n++)); do
     elif [ "$run_dense" = sparse ]; then
       sparse_mesh "$ws" "$dir/sparse" "$dir/dense"
     fi
-    # The record names the cleaned images where they are once the round is renamed.
+    made_args=(); [ -f "$dir/dense/meshed-poisson.ply" ] && made_args=(--mesh-made "$dir/dense/meshed-poisson.ply")
+    # The record names the cleaned images (and the mesh made) where they are once the round is renamed.
     "$PY" "$HERE/hlr_loop.py" record --round "$n" --images "$loop/round_$n/clean/images" --model "$prev/sparse" \
       --analyzer "$dir/model_analyzer.txt" --report "$dir/clean/hlr/report.json" "${eval_args[@]}" \
-      --mesh "$round_mesh" --mesh-source "$mesh_source" --seconds $((SECONDS - t0)) --out "$dir/stats.json"
+      --mesh "$round_mesh" --mesh-source "$mesh_source" "${made_args[@]}" "${true_mesh_args[@]}" \
+      --seconds $((SECONDS - t0)) --out "$dir/stats.json"
   fi
   finish_round "$n"
 done
