@@ -12,8 +12,13 @@ poses, model_analyzer) on two oracles built from W's ground truth:
 and prints one table: per pass the points (all, track length >= 3), mean track length, mean reprojection error,
 SIFT keypoints and verified inlier matches, the colour spread (scripts/hlr_loop.py) in the pass's own images,
 in the original images and in the true diffuse, and the points' distance to the true surface (median and 90th
-percentile, in mm: synth workspaces are in metres). Writes L/oracle_noisy/ and L/oracle_noisefree/ (not rounds:
-loop.sh ignores them). Needs COLMAP, numpy, scipy, pycolmap and imageio (with FreeImage, for the EXR ground truth).
+percentile, in mm: synth workspaces are in metres). Then the loop's short table (scripts/hlr_loop.py summary)
+with the two oracle passes' rows under the rounds': registered images, points, points with track length >= 3,
+mean reprojection error, and `hlr eval`'s RMSE x100 and SSIM of the oracle's images (an oracle uses no mesh, so
+its mesh cells are '-'). Writes L/oracle_noisy/ and L/oracle_noisefree/ (not rounds: loop.sh ignores them), each
+with its stats.json (the record `hlr_loop.py summary --loop L` shows). Needs COLMAP, hlr (--hlr, $HLR_BIN, hlr on
+PATH or this checkout's target/release/hlr), numpy, scipy, pycolmap and imageio (with FreeImage, for the EXR
+ground truth).
 """
 
 from __future__ import annotations
@@ -89,6 +94,33 @@ def cli_pass(database: Path, model: Path, images: Path, out: Path, threads: int)
     return hlr_loop.parse_model_analyzer(text, str(out / "model_analyzer.txt"))
 
 
+def find_hlr(explicit: str | None) -> Path:
+    import os
+    for c in (explicit, os.environ.get("HLR_BIN"), shutil.which("hlr"), str(HERE.parent / "target/release/hlr")):
+        if c and Path(c).is_file() and os.access(c, os.X_OK):
+            return Path(c)
+        if c and c == explicit:
+            raise SystemExit(f"loop_oracle: --hlr {c}: does not exist or is not executable")
+    raise SystemExit("loop_oracle: hlr not found: pass --hlr, set HLR_BIN, or build it (cargo build --release)")
+
+
+def oracle_record(name: str, folder: Path, images: Path, gt: Path, stats: dict, hlr: Path) -> dict:
+    """The oracle pass's record, in the loop's record layout (`hlr_loop.summary_table` reads it), with `hlr eval`
+    of the oracle's images against the ground truth; written to folder/stats.json."""
+    import json
+    rec = pycolmap.Reconstruction(str(folder / "sparse"))
+    p = subprocess.run([str(hlr), "eval", "--pred", str(images), "--gt", str(gt), "--json", "--quiet"],
+                       capture_output=True, text=True)
+    if p.returncode != 0:
+        raise SystemExit(f"loop_oracle: hlr eval --pred {images} failed ({p.returncode}):\n{p.stderr[-3000:]}")
+    what = {"oracle_noisy": "oracle: input - true specular", "oracle_noisefree": "oracle: true diffuse"}[name]
+    r = {"round": None, "pass": what, "images": str(images), **stats,
+         "points_track3": hlr_loop.model_stats(rec)["points_track3"], "mesh": None, "mesh_vertices": None,
+         "mesh_distance_mm": None, "eval": hlr_loop.eval_summary(json.loads(p.stdout))}
+    hlr_loop.write_atomic(folder / "stats.json", json.dumps(r, indent=1) + "\n")
+    return r
+
+
 def db_counts(db: Path) -> tuple[int, int]:
     con = sqlite3.connect(db)
     try:
@@ -116,7 +148,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="loop_oracle.py", description=__doc__.split("\n")[0])
     ap.add_argument("--loop", type=Path, required=True)
     ap.add_argument("--threads", type=int, default=-1)
+    ap.add_argument("--hlr", help="the hlr binary (for hlr eval of the oracles' images)")
     a = ap.parse_args(argv)
+    hlr = find_hlr(a.hlr)
     loop = a.loop.resolve()
     ws = hlr_loop.loop_workspace(loop)
     settings = dict(l.split("=", 1) for l in (loop / "settings.txt").read_text().splitlines() if "=" in l)
@@ -133,7 +167,8 @@ def main(argv=None) -> int:
             shutil.rmtree(d)
         d.mkdir()
         imgs = noisy_oracle_images(ws, d / "images") if name == "oracle_noisy" else ws / "ground_truth/diffuse"
-        cli_pass(Path(settings["database"]), Path(settings["model"]), imgs, d, a.threads)
+        stats = cli_pass(Path(settings["database"]), Path(settings["model"]), imgs, d, a.threads)
+        oracle_record(name, d, imgs, ws / "ground_truth", stats, hlr)
         oracles[name] = (d, imgs)
     head = ["pass", "points", "track >= 3", "mean track length", "mean reproj. error (px)", "SIFT keypoints",
             "inlier matches", "spread, own images", "spread, original images", "spread, true diffuse",
@@ -146,6 +181,8 @@ def main(argv=None) -> int:
     for name, (d, imgs) in oracles.items():
         lines.append("| " + " | ".join(row(name, d, imgs, ws, mesh)) + " |")
     print("\n".join(lines))
+    print("\nthe loop's table with the oracle passes (hlr_loop.py summary):\n")
+    print(hlr_loop.summary_table(hlr_loop.complete_rounds(loop), hlr_loop.oracle_records(loop)), end="")
     return 0
 
 

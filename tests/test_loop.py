@@ -149,6 +149,33 @@ def test_later_rounds_are_no_worse(looped):
     assert rows[2]["mesh_source"] == "input" and rows[2]["mesh"] == rows[1]["mesh"]
 
 
+def test_mesh_distance_column_on_a_synth_capture(looped, small_ws):
+    """The table's mesh distance: the mean over the used mesh's vertices of the distance to the true mesh, in mm,
+    with no alignment, because every pass keeps W's poses (checked here) and so W's frame, the true mesh's."""
+    from test_synth import distance_to_mesh, read_ply
+    truth = pycolmap.Reconstruction(str(small_ws / "sparse/0"))
+    for n, rec in looped["recs"].items():
+        assert set(rec.images) == set(truth.images)
+        for i, im in rec.images.items():
+            a, b = im.cam_from_world(), truth.images[i].cam_from_world()
+            assert np.allclose(a.matrix(), b.matrix(), atol=1e-9), (n, im.name)
+    tv, tf = read_ply(small_ws / "ground_truth/mesh.ply")
+    rough_v, _ = read_ply(small_ws / "dense/meshed-poisson.ply")
+    theirs = distance_to_mesh(rough_v, tv, tf).mean() * 1e3  # test_synth's own distance, checked by brute force
+    rows = looped["records"]
+    assert rows[0]["mesh_distance_mm"] is None and rows[0]["mesh_made_distance_mm"] is None
+    for r in rows[1:]:  # --dense none: the synthetic rough mesh (the true one smoothed, with noise) in each round
+        assert r["true_mesh"] == str(small_ws / "ground_truth/mesh.ply")
+        assert np.isfinite(r["mesh_distance_mm"]) and 0.05 < r["mesh_distance_mm"] < 5.0, r["mesh_distance_mm"]
+        assert r["mesh_distance_mm"] == pytest.approx(theirs, rel=1e-6)
+        assert r["mesh_made"] is None and r["mesh_made_distance_mm"] is None
+    lines = (looped["loop"] / "table.md").read_text().splitlines()
+    head = lines[0].strip("| ").split(" | ")
+    cells = {int(l.split(" | ")[0].lstrip("| ")): dict(zip(head, l.strip("| ").split(" | "))) for l in lines[2:]}
+    assert cells[0]["mesh distance (mm)"] == "-"
+    assert cells[2]["mesh distance (mm)"] == f"{rows[2]['mesh_distance_mm']:.3f}"
+
+
 def test_dense_none_one_plain_line_says_the_input_mesh_is_kept(looped):
     lines = [l for l in looped["stderr"].splitlines() if "dense stereo skipped" in l]
     assert len(lines) == 1, looped["stderr"]
@@ -222,6 +249,11 @@ def test_killed_loop_resumes_from_the_last_complete_round(hlr, small_ws, tmp_pat
         assert rep2["mesh_origin"] == f"mesh from {rows[1]['points']:,} sparse points (poisson_mesher, " \
             f"trim {origin['trim']:g}, normals from 20 neighbours)"
         assert "round 1 sparse points" in (loop / "table.md").read_text()
+        # The mesh distance of the meshes the rounds made from their sparse points: round 2 used round 1's.
+        assert rows[1]["mesh_made"] == str(loop / "round_1/dense/meshed-poisson.ply")
+        assert np.isfinite(rows[1]["mesh_made_distance_mm"]) and rows[1]["mesh_made_distance_mm"] > 0
+        assert rows[2]["mesh_distance_mm"] == rows[1]["mesh_made_distance_mm"]
+        assert rows[2]["mesh_made_vertices"] > 500 and np.isfinite(rows[2]["mesh_made_distance_mm"])
         logs = "".join((loop / f"round_{n}/colmap.log").read_text() for n in range(3))
         assert logs.count("oriented-points --workspace") == 2 and "patch_match_stereo" not in logs
 
@@ -594,7 +626,8 @@ def test_model_analyzer_parser_reads_glog_lines_and_names_what_is_missing(looped
 
 def test_loop_oracle_runs_the_same_pass_on_a_perfect_removal(hlr, looped):
     p = script(hlr, "loop_oracle.py", "--loop", looped["loop"], *THREADS)
-    rows = {l.split(" | ")[0].lstrip("| "): l.strip("| ").split(" | ") for l in p.stdout.splitlines()
+    first, summary = p.stdout.split("the loop's table with the oracle passes")
+    rows = {l.split(" | ")[0].lstrip("| "): l.strip("| ").split(" | ") for l in first.splitlines()
             if l.startswith("| ") and not l.startswith("| pass")}
     assert list(rows) == ["round 0 (original)", "round 1 (cleaned)", "round 2 (cleaned)", "oracle_noisy",
                           "oracle_noisefree"]
@@ -605,3 +638,15 @@ def test_loop_oracle_runs_the_same_pass_on_a_perfect_removal(hlr, looped):
     assert int(rows["round 0 (original)"][1]) == looped["records"][0]["points"]
     assert f"{looped['records'][1]['colour_spread']:.3f}" == rows["round 1 (cleaned)"][7]
     assert "+ colmap point_triangulator" in p.stderr
+    # The short table: the rounds' rows, then the oracles' (their own hlr eval; no mesh).
+    lines = [l for l in summary.splitlines() if l.startswith("| ")]
+    head = lines[0].strip("| ").split(" | ")
+    short = [dict(zip(head, l.strip("| ").split(" | "))) for l in lines[1:]]
+    assert [c["pass"] for c in short] == ["original", "cleaned", "cleaned", "oracle: input - true specular",
+                                          "oracle: true diffuse"]
+    assert short[3]["points, track >= 3"] == rows["oracle_noisy"][2]
+    assert short[3]["mean reproj. error (px)"] == rows["oracle_noisy"][4]
+    assert short[1]["mesh distance (mm)"] == f"{looped['records'][1]['mesh_distance_mm']:.3f}"
+    assert short[4]["RMSE x100"] == "0.000" and short[4]["SSIM"] == "1.0000"  # the true diffuse itself
+    noisy = float(short[3]["RMSE x100"])
+    assert 0 < noisy < looped["records"][0]["eval"]["rmse_x100"] and short[3]["mesh distance (mm)"] == "-"
