@@ -11,6 +11,7 @@ mod eval;
 mod inspect;
 mod output;
 mod output_lock;
+mod plan;
 mod report;
 mod run;
 mod single_image;

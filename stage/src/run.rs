@@ -58,24 +58,25 @@ struct SkippedImage {
     reason: String,
 }
 
-/// Runs `hlr run`.
-pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
-    let t_start = Instant::now();
-    // First of all, so that a second run on the same output stops at once: the lock of `O`, held until the
-    // output is renamed into place (or removed).
-    let lock = OutputLock::acquire(&args.out)?;
-    if let Some(n) = args.threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build_global()
-            .context("setting --threads")?;
-    }
-    if args.out.exists() && !args.overwrite {
-        bail!(
-            "{}: output folder already exists (pass --overwrite to replace it)",
-            args.out.display()
-        );
-    }
+/// What `hlr run` reads before it separates anything: the workspace found, its model, and the mesh where the
+/// method needs one. `hlr run --plan` ([`crate::plan`]) reads exactly this and stops, so that the estimate
+/// describes the inputs the run would take, and a workspace the run would refuse is refused by the plan too.
+pub(crate) struct Inputs {
+    /// The workspace, its parts found or overridden.
+    pub ws: Workspace,
+    /// The sparse model.
+    pub rec: Reconstruction,
+    /// The single-image method, `None` for the multi-view one.
+    pub method: Option<hlr_solver::baseline::Baseline>,
+    /// The single-image methods' illuminant.
+    pub light: LightChroma,
+    /// The mesh, where the method needs one.
+    pub mesh: Option<Mesh>,
+}
+
+/// Finds and reads the workspace of `args` (model, mesh), and checks what needs no image: the model has
+/// images, and their names are safe relative paths.
+pub(crate) fn read_inputs(args: &RunArgs, quiet: bool) -> Result<Inputs> {
     let ws = Workspace::discover(&args.ws.workspace, &args.ws.overrides())?;
     if let Some(choice) = &ws.choice {
         tracing::info!("{choice}");
@@ -109,10 +110,52 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             )
         })?;
     }
-    let encoding = match args.input_encoding {
-        InputEncoding::Srgb => Encoding::Srgb,
-        InputEncoding::Linear => Encoding::Linear,
-    };
+    Ok(Inputs {
+        ws,
+        rec,
+        method,
+        light,
+        mesh,
+    })
+}
+
+/// The output folder of `args`; clap requires `--out` unless `--plan` is given, and only a plan runs without it.
+fn out_path(args: &RunArgs) -> Result<&Path> {
+    args.out
+        .as_deref()
+        .context("--out is required (only `hlr run --plan` runs without it)")
+}
+
+/// Runs `hlr run` (or, with `--plan`, only says what it would read and need: [`crate::plan`]).
+pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
+    if args.plan {
+        return crate::plan::run(args, quiet);
+    }
+    let t_start = Instant::now();
+    let out_dir = out_path(args)?;
+    // First of all, so that a second run on the same output stops at once: the lock of `O`, held until the
+    // output is renamed into place (or removed).
+    let lock = OutputLock::acquire(out_dir)?;
+    if let Some(n) = args.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("setting --threads")?;
+    }
+    if out_dir.exists() && !args.overwrite {
+        bail!(
+            "{}: output folder already exists (pass --overwrite to replace it)",
+            out_dir.display()
+        );
+    }
+    let Inputs {
+        ws,
+        rec,
+        method,
+        light,
+        mesh,
+    } = read_inputs(args, quiet)?;
+    let encoding = encoding(args);
 
     let t_read = Instant::now();
     let (views, skipped) = load_views(&ws, &rec, encoding, args.skip_bad_images, quiet)?;
@@ -132,7 +175,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     let settings = settings_from_args(args, encoding, &views);
     // The output folder is begun before the solve: the multi-view separation hands each view's images over
     // as soon as they are made, and they are written and dropped at once (one view's outputs in memory).
-    let out = AtomicOutput::begin_locked(lock, &args.out, args.overwrite)?;
+    let out = AtomicOutput::begin_locked(lock, out_dir, args.overwrite)?;
     let images_rel = match ws.layout {
         Layout::Sparse => "images",
         Layout::Dense => "dense/images",
@@ -448,6 +491,47 @@ fn progress_bar(quiet: bool, len: u64) -> ProgressBar {
     bar
 }
 
+/// How the run decodes 8/16-bit images (`--input-encoding`).
+pub(crate) fn encoding(args: &RunArgs) -> Encoding {
+    match args.input_encoding {
+        InputEncoding::Srgb => Encoding::Srgb,
+        InputEncoding::Linear => Encoding::Linear,
+    }
+}
+
+/// The file of model image `im`, which must exist (an error naming it, the model, and `--images`).
+pub(crate) fn image_file(ws: &Workspace, im: &colmap_io::Image) -> Result<PathBuf> {
+    let path = ws.images_dir.join(&im.name);
+    if !path.is_file() {
+        bail!(
+            "{}: image file does not exist (image {} of the model {}; pass --images if the images are elsewhere)",
+            path.display(),
+            im.image_id,
+            ws.sparse_dir.display()
+        );
+    }
+    Ok(path)
+}
+
+/// The header of image `im`'s file at `path` (size, format), checked against its camera's size: what the run
+/// and the plan know of an image without decoding its pixels.
+pub(crate) fn image_header(
+    path: &Path,
+    rec: &Reconstruction,
+    im: &colmap_io::Image,
+    encoding: Encoding,
+) -> Result<(u32, u32, ImageInfo)> {
+    let (width, height, info) = read_image_header(path, encoding)?;
+    let cam = rec.camera(im.camera_id).with_context(|| {
+        format!(
+            "image {} refers to camera {}, which the model lacks",
+            im.name, im.camera_id
+        )
+    })?;
+    colmap_io::check_dimensions(path, (width, height), cam.width, cam.height)?;
+    Ok((width, height, info))
+}
+
 /// Checks every image of the model (in parallel): that it is whole ([`colmap_io::check_image_integrity`]: a
 /// damaged one fails the run, or with `skip_bad` is set aside, before anything is written), and its header
 /// against its camera's size. The pixels are read when the separation first needs them.
@@ -465,15 +549,7 @@ fn load_views(
         .par_iter()
         .enumerate()
         .map(|(i, im)| {
-            let path = ws.images_dir.join(&im.name);
-            if !path.is_file() {
-                bail!(
-                    "{}: image file does not exist (image {} of the model {}; pass --images if the images are elsewhere)",
-                    path.display(),
-                    im.image_id,
-                    ws.sparse_dir.display()
-                );
-            }
+            let path = image_file(ws, im)?;
             match colmap_io::check_image_integrity(&path) {
                 Ok(()) => {}
                 Err(colmap_io::Error::Damaged { what, .. }) if skip_bad => {
@@ -490,11 +566,7 @@ fn load_views(
             }
             // The header now, the pixels when the separation first needs them (each view's image is
             // decoded while the view before it is worked on: BENCHMARKS.md).
-            let (width, height, info) = read_image_header(&path, encoding)?;
-            let cam = rec
-                .camera(im.camera_id)
-                .with_context(|| format!("image {} refers to camera {}, which the model lacks", im.name, im.camera_id))?;
-            colmap_io::check_dimensions(&path, (width, height), cam.width, cam.height)?;
+            let (width, height, info) = image_header(&path, rec, im, encoding)?;
             let reread = path.clone();
             let image = ImageSlot::unread(width, height, move || {
                 read_image_stored(&reread, encoding)
@@ -877,7 +949,7 @@ fn report_json(
         "mesh": ws.mesh,
         "mesh_origin": ws.mesh.as_deref().and_then(crate::sparse_mesh::read_origin)
             .map(|o| crate::sparse_mesh::origin_line(&o)),
-        "output": args.out,
+        "output": args.out.as_deref(),
         "settings": {
             "model": format!("{:?}", settings.model).to_lowercase(),
             "variant": format!("{:?}", settings.variant).to_lowercase(),
