@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs what hlr's tests and scripts need and is not there yet:
-#   - COLMAP from Debian (apt-get; `apt-get update` only when something must be installed),
+#   - COLMAP, Slurm (slurm-wlm) and munge from Debian (apt-get; `apt-get update` only when something must be
+#     installed),
 #   - a Python virtual environment under the repo (.venv, ignored by git) with pycolmap 4.x from PyPI,
 #     pytest, numpy and scikit-image (the reference SSIM).
 # Idempotent: when everything is present it only checks, in about a second.
@@ -11,6 +12,11 @@ log() { printf '[install-deps] %s\n' "$*"; }
 
 apt_packages=()
 command -v colmap >/dev/null 2>&1 || apt_packages+=(colmap)
+# Slurm and munge: tests/test_batch.py starts a one-node cluster on localhost (its own config, key, socket and
+# ports) to run scripts/batch.sh --slurm; the daemons are not enabled or configured system-wide by the tests.
+for p in slurm-wlm munge; do
+  dpkg -s "$p" >/dev/null 2>&1 || apt_packages+=("$p")
+done
 # Extra Debian packages a caller asks for (scripts/test.sh asks for chromium, for tests/test_report.py).
 for p in ${HLR_APT_EXTRA:-}; do
   dpkg -s "$p" >/dev/null 2>&1 || apt_packages+=("$p")
@@ -25,6 +31,7 @@ if [ ${#apt_packages[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${apt_packages[@]}" >/dev/null
 fi
 log "colmap: $(command -v colmap) ($(colmap help 2>&1 | head -n1 | sed 's/ --.*//'))"
+log "slurm-wlm: $(dpkg-query -W -f '${Version}' slurm-wlm 2>/dev/null || echo missing), munge: $(dpkg-query -W -f '${Version}' munge 2>/dev/null || echo missing)"
 
 PY=${PYTHON:-python3}
 if [ ! -x .venv/bin/python ]; then
