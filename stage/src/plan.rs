@@ -73,8 +73,9 @@ pub const CPU_SECONDS: SizeModel = SizeModel {
     per_thread_view_coefficient: 0.0,
 };
 
-/// The share of N threads' time the run keeps busy (CPU seconds over N × wall seconds, 100 s over 2 × 57.6 s
-/// at 12 × 6000×4000 on a quiet 2-core machine, BENCHMARKS.md): the wall time at N threads is CPU / (N × this).
+/// The share of N threads' time the run keeps busy (CPU seconds over N × wall seconds: 97-101 s over
+/// 2 × 56-60 s at 12 × 6000×4000 on a quiet 2-core machine, BENCHMARKS.md): the wall time at N threads is
+/// CPU / (N × this).
 /// Beyond 2 threads it is a guess the measurements do not cover, so the wall estimate there is optimistic; a
 /// cluster task should ask for time by the CPU seconds over its cores, with a margin.
 pub const PARALLEL_EFFICIENCY: f64 = 0.85;
