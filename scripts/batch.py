@@ -412,12 +412,14 @@ class Chain:
         return p.stdout if capture_stdout else ""
 
     def error_tail(self) -> str:
-        """The failing step's `error:` lines where it printed some, else its last lines."""
+        """The failing step's lines that say what failed (`error`, `failed`, `fatal`: hlr's `error: ...`, a
+        script's `step X failed`, glog's `Check failed`) where it printed some, else its last lines."""
         text = self.log.read_text(errors="replace").splitlines()
         start = max(i for i, line in enumerate(text) if line.startswith("+ "))
-        out = [line for line in text[start + 1:] if not line.startswith("# ")]
-        errors = [line.strip() for line in out if "error" in line.lower()]
-        return " | ".join((errors or out)[-5:])[-2000:] or "no output"
+        out = [line.strip() for line in text[start + 1:]
+               if not line.startswith("# ") and "Command exited with non-zero status" not in line]
+        errors = [line for line in out if re.search(r"error|failed|fatal", line, re.I)]
+        return " | ".join((errors or out)[-3:])[-2000:] or "no output"
 
 
 def task_main(argv: list[str]) -> int:
