@@ -78,8 +78,9 @@ scripts/batch-summary.py DIR prints the table of every capture and writes DIR/in
 
 Choices the batch makes (override them with the options above):
   * The Slurm request is one for the whole array (Slurm asks the same of every task of an array): --mem is the
-    largest capture's `hlr run --plan` peak memory x1.5 + 256 MiB, --time its CPU seconds over --cpus cores
-    x2 + 5 min (with --loop K: the rounds' estimate x4 + 30 min, for COLMAP's passes the plan does not model);
+    largest capture's `hlr run --plan` peak memory x1.5 + 256 MiB, --time the longest plan's wall time at --cpus
+    cores (CPU seconds / (cores x 0.85)) x2 + 5 min (with --loop K: K x that wall time x4 + 30 min, for COLMAP's
+    passes, which the plan does not model);
     captures that are still photograph folders are asked 8 GiB and 4 h unless a planned capture needs more.
   * Each task runs hlr with --threads equal to its cores (--cpus under Slurm, the machine's cores over N
     locally), unless HLR_RUN_FLAGS holds --threads.
