@@ -4,8 +4,8 @@ capture's report page.
 
   scripts/batch-summary.py DIR [--json] [--no-html]
 
-Per capture: status (ok, failed, queued, running, interrupted, missing: never run), wall time, peak memory and the
-plan's estimate of it, images and pixels, mesh vertices, RMSE x100 against ground truth where the workspace has
+Per capture: status (ok, failed, queued, running, interrupted, missing: never run), wall time, peak memory (of the
+whole chain, and of its `hlr run` beside the plan's estimate of it), images and pixels, mesh vertices, RMSE x100 against ground truth where the workspace has
 one (hlr synth workspaces: ground_truth/; the mean over the views, as `hlr eval` scores it) and, for a capture that
 failed, its error. The captures are the manifest's, as the last batch.sh run parsed it (DIR/batch/captures.json),
 and any other status record under DIR/batch/status/. Exits 1 when any capture is not ok (failed, interrupted or
@@ -53,6 +53,8 @@ def rows(out: Path) -> list[dict]:
             "wall_seconds": r.get("wall_seconds"),
             "cpu_seconds": r.get("cpu_seconds"),
             "peak_memory_bytes": r.get("peak_memory_bytes"),
+            "hlr_run_peak_memory_bytes": next((st.get("peak_memory_bytes") for st in r.get("steps") or []
+                                               if st.get("step") == "hlr run"), None),
             "estimated_peak_memory_bytes": est.get("peak_memory_bytes"),
             "images": r.get("images"),
             "pixels": r.get("pixels"),
@@ -74,14 +76,14 @@ def fmt(v, spec: str, scale: float = 1.0, unit: str = "") -> str:
 
 
 def table(rs: list[dict]) -> str:
-    head = ["capture", "status", "wall", "peak mem", "plan mem", "images", "Mpixel", "mesh verts", "RMSE x100",
+    head = ["capture", "status", "wall", "peak mem", "hlr run", "plan", "images", "Mpixel", "mesh verts", "RMSE x100",
             "error"]
     lines = []
     for r in rs:
         lines.append([
             r["name"], r["status"], fmt(r["wall_seconds"], ".1f", unit=" s"),
-            fmt(r["peak_memory_bytes"], ".0f", 2**20, " MiB"), fmt(r["estimated_peak_memory_bytes"], ".0f", 2**20,
-                                                                   " MiB"),
+            fmt(r["peak_memory_bytes"], ".0f", 2**20, " MiB"), fmt(r["hlr_run_peak_memory_bytes"], ".0f", 2**20, " MiB"),
+            fmt(r["estimated_peak_memory_bytes"], ".0f", 2**20, " MiB"),
             fmt(r["images"], "d"), fmt(r["pixels"], ".2f", 1e6), fmt(r["mesh_vertices"], "d"),
             fmt(r["rmse_x100"], ".3f"), r["why"][:160],
         ])
@@ -108,6 +110,7 @@ def index_html(out: Path, rs: list[dict]) -> str:
             f'<tr class="{e(r["status"])}"><td>{name}</td><td>{e(r["status"])}{log}</td>'
             f'<td>{fmt(r["wall_seconds"], ".1f", unit=" s")}</td>'
             f'<td>{fmt(r["peak_memory_bytes"], ".0f", 2**20, " MiB")}</td>'
+            f'<td>{fmt(r["hlr_run_peak_memory_bytes"], ".0f", 2**20, " MiB")}</td>'
             f'<td>{fmt(r["estimated_peak_memory_bytes"], ".0f", 2**20, " MiB")}</td>'
             f'<td>{fmt(r["images"], "d")}</td><td>{fmt(r["pixels"], ".2f", 1e6)}</td>'
             f'<td>{fmt(r["mesh_vertices"], "d")}</td><td>{fmt(r["rmse_x100"], ".3f")}</td>'
@@ -122,9 +125,11 @@ tr.failed, tr.interrupted {{ background: #fdd; }}
 tr.queued, tr.running {{ background: #ffd; }}
 </style></head><body>
 <h1>hlr batch: {len(rs)} captures</h1>
-<p>{e(str(out))}. Each name links to its <code>hlr run</code> report page; peak memory is the measured maximum
-resident set, "plan" the <code>hlr run --plan</code> estimate.</p>
-<table><thead><tr><th>capture</th><th>status</th><th>wall</th><th>peak memory</th><th>plan</th><th>images</th>
+<p>{e(str(out))}. Each name links to its <code>hlr run</code> report page; peak memory is the largest measured
+resident set of the capture's chain (COLMAP's included), "hlr run" that of its <code>hlr run</code> alone and
+"plan" the <code>hlr run --plan</code> estimate of it.</p>
+<table><thead><tr><th>capture</th><th>status</th><th>wall</th><th>peak memory</th><th>hlr run</th><th>plan</th>
+<th>images</th>
 <th>Mpixel</th><th>mesh vertices</th><th>RMSE&times;100</th><th>error</th></tr></thead>
 <tbody>
 {chr(10).join(body)}
