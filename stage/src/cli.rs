@@ -281,7 +281,12 @@ pub struct RunArgs {
     pub ws: WorkspaceArgs,
     /// The output workspace to create (written as OUT.partial, then renamed; OUT.lock beside it is held while
     /// the run lasts, and a second command on OUT stops at once naming this one).
-    #[arg(long, visible_alias = "output_path", value_name = "DIR", required_unless_present = "plan")]
+    #[arg(
+        long,
+        visible_alias = "output_path",
+        value_name = "DIR",
+        required_unless_present = "plan"
+    )]
     pub out: Option<PathBuf>,
     /// Separate nothing and write nothing: read the workspace as the run would (model, image headers, mesh)
     /// and print what the run would read and its expected peak memory and time (the model fitted in

@@ -46,7 +46,8 @@ impl SizeModel {
         self.constant
             + self.pixel_coefficient * pow(pixels)
             + self.per_mesh_vertex * vertices as f64
-            + threads as f64 * (self.per_thread + self.per_thread_view_coefficient * pow(view_pixels))
+            + threads as f64
+                * (self.per_thread + self.per_thread_view_coefficient * pow(view_pixels))
     }
 }
 
