@@ -150,6 +150,8 @@ def cluster(tmp_path_factory):
     if missing:
         pytest.skip(f"Slurm or munge not installed (missing: {', '.join(missing)}); scripts/install-deps.sh "
                     "installs Debian's slurm-wlm and munge")
+    if os.geteuid() != 0:
+        pytest.skip("the test cluster runs its daemons as SlurmUser=root: run the tests as root (as CI does)")
     c = slurm_cluster.Cluster(tmp_path_factory.mktemp("slurm"))
     try:
         c.start()
