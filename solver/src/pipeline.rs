@@ -44,6 +44,10 @@ use crate::specular::evidence::{
     confidence_of, saturated_excess, EvidenceSettings, EvidenceSummary, ViewEvidence,
 };
 use crate::specular::fusion::view_specular;
+use crate::specular::sheen::{
+    fit_views, light_from_sums, light_sums, SheenFit, SheenGeometry, SheenModel, ViewRays,
+    FIT_PIXELS, LIGHT_STRIDE, REGION_SHARE,
+};
 use crate::subdivide::{levels_for_pixels_per_vertex, raster_of_subdivided, subdivided};
 
 /// Most subdivision levels the robust variant uses (4 multiplies the vertices by 256).
@@ -178,6 +182,11 @@ pub struct Settings {
     /// The robust variant's test of the evidence for each pixel's specular before it is removed
     /// ([`crate::specular::evidence`]).
     pub evidence: EvidenceSettings,
+    /// The robust variant's common sheen ([`crate::specular::sheen`]): a lobe about the dominant light,
+    /// fitted per region to the fused cues, raises each sample's specular to it. Runs only with the
+    /// evidence test (its fit reads the gated cues). Each image is read twice: once for the fit, once for
+    /// the outputs.
+    pub sheen: bool,
     /// The robust variant fits stage 1 on the pixels of a `stage1_grid`-pixel grid (one in `stage1_grid²`;
     /// 1: all). There stage 1 only gives the SH light (for the albedo and `lighting.json`), the stage-2
     /// diffuse and specular come from the robust stage on every pixel, so the subset changes no output
@@ -229,6 +238,7 @@ impl Default for Settings {
             diffuse_resolution: DiffuseResolution::Auto,
             robust: RobustSettings::default(),
             evidence: EvidenceSettings::default(),
+            sheen: true,
             stage1_grid: 2,
             optimizer: Optimizer::Auto,
             fast: FastSettings::default(),
@@ -442,6 +452,9 @@ pub struct Separation<V = ViewSeparation> {
     pub views: Vec<V>,
     /// The stages run, in order, with their energy histories.
     pub stages: Vec<StageReport>,
+    /// The robust variant's cues' parts of the removed specular (`None` elsewhere, or where nothing was
+    /// removed).
+    pub shares: Option<CueShares>,
 }
 
 impl Separation {
@@ -475,6 +488,7 @@ pub fn separate_with_progress(
         k: sep.k,
         views,
         stages: sep.stages,
+        shares: sep.shares,
     })
 }
 
@@ -562,7 +576,8 @@ pub fn separate_into(
         let coarse = coarse_faces
             .take()
             .map(|faces| (problem.take_views(), faces));
-        let (fine, views_chroma) = fine_problem(input, settings, levels, &problem.normals, coarse)?;
+        let (fine, views_chroma, sheen) =
+            fine_problem(input, settings, levels, &problem.normals, coarse)?;
         let progress = std::sync::Mutex::new(on_iteration);
         let report = |m: ReflectionModel, i: usize, t: &EnergyTerms| {
             let mut f = progress
@@ -584,7 +599,7 @@ pub fn separate_into(
         let (report1, second) = match views_chroma {
             Some(chroma) => {
                 let (report1, second) = rayon::join(first, || {
-                    robust_rounds(fine, chroma, settings, levels, &mut |m, i, t| {
+                    robust_rounds(fine, sheen, chroma, settings, levels, &mut |m, i, t| {
                         report(m, i, t)
                     })
                 });
@@ -594,9 +609,10 @@ pub fn separate_into(
             None => {
                 let report1 = first()?;
                 let chroma = project_chroma(params.chroma);
-                let second = robust_rounds(fine, chroma, settings, levels, &mut |m, i, t| {
-                    report(m, i, t)
-                });
+                let second =
+                    robust_rounds(fine, sheen, chroma, settings, levels, &mut |m, i, t| {
+                        report(m, i, t)
+                    });
                 (report1, second)
             }
         };
@@ -709,6 +725,7 @@ pub fn separate_into(
         k,
         views,
         stages,
+        shares: None,
     })
 }
 
@@ -811,6 +828,8 @@ fn stage_one_on_moments(
 /// What the robust stage 2 found, before the light of stage 1 turns its diffuse into albedo.
 struct RobustStage {
     fine: Problem,
+    /// What the common sheen keeps of the fine mesh, where it runs.
+    sheen: Option<SheenGeometry>,
     result: RobustResult,
     chroma: [f64; 3],
     report: StageReport,
@@ -829,15 +848,17 @@ fn robust_stage(
     coarse: Option<(Vec<ViewSamples>, Vec<SampleFaces>)>,
     on_iteration: &mut dyn FnMut(ReflectionModel, usize, &EnergyTerms),
 ) -> Result<Option<RobustStage>, SolverError> {
-    let (fine, chroma) = fine_problem(input, settings, levels, normals, coarse)?;
+    let (fine, chroma, sheen) = fine_problem(input, settings, levels, normals, coarse)?;
     Ok(chroma
         .or(fallback)
-        .map(|chroma| robust_rounds(fine, chroma, settings, levels, on_iteration)))
+        .map(|chroma| robust_rounds(fine, sheen, chroma, settings, levels, on_iteration)))
 }
 
 /// The robust stage's problem: the input mesh (whose unit normals are `normals`) subdivided `levels`
 /// times, its samples, and the light's chromaticity from the views' cross-view differences (`None` where
-/// they give none). The geometry is released: the rounds and the outputs read only the samples.
+/// they give none). The geometry is released: the rounds and the outputs read only the samples, and the
+/// common sheen's model what it keeps of the geometry ([`SheenGeometry`], where [`Settings::sheen`] asks
+/// for it).
 ///
 /// With `coarse` (the input mesh's samples and their triangles) the fine problem is made from those
 /// samples ([`fine_samples_from_coarse`]), the same samples without rasterizing and reading every view again.
@@ -847,7 +868,7 @@ fn fine_problem(
     levels: u32,
     normals: &[[f32; 3]],
     coarse: Option<(Vec<ViewSamples>, Vec<SampleFaces>)>,
-) -> Result<(Problem, Option<[f64; 3]>), SolverError> {
+) -> Result<(Problem, Option<[f64; 3]>, Option<SheenGeometry>), SolverError> {
     let mut fine_mesh = subdivided(input.vertices, input.faces, Some(normals), None, levels)
         .map_err(SolverError::Mesh)?;
     let t_fine = std::time::Instant::now();
@@ -900,8 +921,10 @@ fn fine_problem(
         "fine problem sampled"
     );
     let chroma = chroma_from_cross_view(&fine, CHROMA_FRACTION);
+    let sheen = (settings.sheen && settings.evidence.enabled)
+        .then(|| SheenGeometry::from_mesh(&fine.positions, &fine.normals, REGION_SHARE));
     fine.release_geometry();
-    Ok((fine, chroma))
+    Ok((fine, chroma, sheen))
 }
 
 /// The robust stage's rounds on `fine` (from [`fine_problem`], `levels` subdivisions of the input mesh)
@@ -909,6 +932,7 @@ fn fine_problem(
 /// chromaticity of the previous one's residuals.
 fn robust_rounds(
     fine: Problem,
+    sheen: Option<SheenGeometry>,
     chroma: [f64; 3],
     settings: &Settings,
     levels: u32,
@@ -964,6 +988,7 @@ fn robust_rounds(
     };
     RobustStage {
         fine,
+        sheen,
         result,
         chroma,
         report,
@@ -982,6 +1007,7 @@ fn separation_from_robust(
 ) -> Result<Separation<ViewCounts>, SolverError> {
     let RobustStage {
         mut fine,
+        sheen,
         mut result,
         chroma,
         report,
@@ -1005,6 +1031,11 @@ fn separation_from_robust(
         .collect();
     let weight = settings.robust.ratio_weight;
     let started = std::time::Instant::now();
+    let sheen = match sheen {
+        Some(geometry) => common_sheen(input, settings, &fine, &result, chroma, geometry)?,
+        None => None,
+    };
+    let mut shares = CueShares::default();
     // Each view's samples and g are dropped once its images are made: at full resolution the fine problem
     // is gigabytes, and the outputs grow while it shrinks.
     let fine_views = std::mem::take(&mut fine.views);
@@ -1026,17 +1057,34 @@ fn separation_from_robust(
         };
         let read_s = t_view.elapsed().as_secs_f64();
         let next = input.views.get(j + 1);
-        let ((made, ratio_s), next) = rayon::join(
+        let ((made, ratio_s, view_shares), next) = rayon::join(
             || {
-                let (g, evidence) = view_specular(
+                let cross = g;
+                let (mut g, evidence) = view_specular(
                     &view,
                     image.view(),
                     &result.diffuse,
-                    &g,
+                    &cross,
                     chroma,
                     weight,
                     &settings.evidence,
                 );
+                let cross_sum = match &evidence {
+                    Some(e) => e.gated_sum(&cross),
+                    None => positive_sum(&cross),
+                };
+                let fused_sum = positive_sum(&g);
+                let added = match (&sheen, view_rays(view_in)) {
+                    (Some((geometry, model)), Some(rays)) => {
+                        model.raise(geometry, &view, &rays, &mut g)
+                    }
+                    _ => 0.0,
+                };
+                let view_shares = CueShares {
+                    cross: cross_sum,
+                    ratio: fused_sum - cross_sum,
+                    sheen: added,
+                };
                 if let Some(e) = &evidence {
                     tracing::debug!(
                         view = view_in.name,
@@ -1054,11 +1102,12 @@ fn separation_from_robust(
                     &g,
                     evidence.as_ref().map(|e| (e, settings.saturation)),
                 );
-                (made, ratio_s)
+                (made, ratio_s, view_shares)
             },
             || next.map(|v| held_image(j + 1, v)),
         );
         ahead = next;
+        shares.add(view_shares);
         let made_s = t_view.elapsed().as_secs_f64();
         views.push(made.counts());
         let done = on_view(j, chroma, made).is_break();
@@ -1086,6 +1135,15 @@ fn separation_from_robust(
         seconds = started.elapsed().as_secs_f64(),
         "robust outputs made"
     );
+    let total = shares.cross + shares.ratio + shares.sheen;
+    if total > 0.0 {
+        tracing::info!(
+            cross_view = shares.cross / total,
+            ratio = shares.ratio / total,
+            common_sheen = shares.sheen / total,
+            "each cue's share of the removed specular"
+        );
+    }
     Ok(Separation {
         light: params.light,
         chroma,
@@ -1093,7 +1151,112 @@ fn separation_from_robust(
         k: std::mem::take(&mut params.k),
         views,
         stages,
+        shares: (total > 0.0).then_some(shares),
     })
+}
+
+/// Each cue's part of the removed specular, summed over the samples of every view (linear, along the unit
+/// light colour): the cross-view `g` as the evidence test lets it through, what the intensity-ratio cue adds
+/// in the fusion, and what the common sheen adds above both.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct CueShares {
+    /// The gated cross-view cue.
+    pub cross: f64,
+    /// The intensity-ratio cue (the fusion's change; negative where its cap lowers the cross-view cue).
+    pub ratio: f64,
+    /// The common sheen.
+    pub sheen: f64,
+}
+
+impl CueShares {
+    fn add(&mut self, o: CueShares) {
+        self.cross += o.cross;
+        self.ratio += o.ratio;
+        self.sheen += o.sheen;
+    }
+}
+
+fn positive_sum(g: &[f32]) -> f64 {
+    g.par_iter().map(|&x| f64::from(x.max(0.0))).sum()
+}
+
+/// The rays of a view's pixels for the common sheen; `None` for a camera without focal lengths
+/// (equirectangular), where the model is not applied.
+fn view_rays(view: &ViewInput<'_>) -> Option<ViewRays> {
+    let focal = view.camera.focal_lengths()?;
+    let principal = view.camera.principal_point()?;
+    let r = view.cam_from_world.rotation_matrix();
+    Some(ViewRays {
+        rotation: [0, 1, 2].map(|a| [r[0][a], r[1][a], r[2][a]]),
+        focal,
+        principal,
+        width: view.camera.width as u32,
+    })
+}
+
+/// The common sheen's model ([`crate::specular::sheen`]): the dominant light from the cross-view `g`, then
+/// each region's strength fitted to every view's fused cues. Each view's image is read for its ratio cue
+/// and let go again (the outputs read it once more). `None` where no sample holds a specular.
+fn common_sheen(
+    input: &SceneInput<'_>,
+    settings: &Settings,
+    fine: &Problem,
+    result: &RobustResult,
+    chroma: [f64; 3],
+    geometry: SheenGeometry,
+) -> Result<Option<(SheenGeometry, SheenModel)>, SolverError> {
+    let started = std::time::Instant::now();
+    let mut sums = [0.0; 4];
+    for ((view, view_in), g) in fine.views.iter().zip(&input.views).zip(&result.g) {
+        if let Some(rays) = view_rays(view_in) {
+            let s = light_sums(&geometry, view, &rays, g, LIGHT_STRIDE);
+            for k in 0..4 {
+                sums[k] += s[k];
+            }
+        }
+    }
+    let Some(light) = light_from_sums(sums) else {
+        return Ok(None);
+    };
+    tracing::debug!(light = ?light.0, concentration = light.1, "common sheen's light");
+    let mut fit = SheenFit::new(&geometry, light);
+    let pixels: Vec<u64> = fine
+        .views
+        .iter()
+        .map(|v| u64::from(v.width) * u64::from(v.height))
+        .collect();
+    // A small capture's images stay held for the outputs; a large one's go after the fit reads each.
+    let release = input_pixels(input) > settings.release_between_samplings;
+    let chosen = fit_views(&pixels, FIT_PIXELS);
+    for &j in &chosen {
+        let (view, view_in, g) = (&fine.views[j], &input.views[j], &result.g[j]);
+        let Some(rays) = view_rays(view_in) else {
+            continue;
+        };
+        let image = held_image(j, view_in)?;
+        let (fused, _) = view_specular(
+            view,
+            image.view(),
+            &result.diffuse,
+            g,
+            chroma,
+            settings.robust.ratio_weight,
+            &settings.evidence,
+        );
+        drop(image);
+        if release {
+            view_in.image.release();
+        }
+        fit.add_view(&geometry, view, &rays, &fused);
+    }
+    let model = fit.model();
+    tracing::debug!(
+        seconds = started.elapsed().as_secs_f64(),
+        views = chosen.len(),
+        regions = model.strength.iter().filter(|&&k| k > 0.0).count(),
+        "common sheen fitted"
+    );
+    Ok(Some((geometry, model)))
 }
 
 fn log_stage(report: &StageReport) {
@@ -1683,8 +1846,10 @@ mod tests {
             })
             .collect();
         scene.images = stored.iter().map(|s| s.linear().data).collect();
+        // The common sheen's fit reads each image once more: counted at the end.
         let settings = Settings {
             sphere_directions: 512,
+            sheen: false,
             ..Settings::default()
         };
         let floats = separate(&scene.input(), &settings).unwrap();
@@ -1737,6 +1902,38 @@ mod tests {
                 assert_eq!(a.highlight_free, b.highlight_free);
                 assert_eq!(a.specular, b.specular);
             }
+        }
+        // With the common sheen, each image (let go by the runs above) is read for the sampling and for the
+        // fit, which keeps it for the outputs of a capture this small (a large one's are let go and read a
+        // third time): the separation is the one of the images held throughout.
+        let sheen = Settings {
+            sheen: true,
+            ..settings
+        };
+        let held = separate(&scene.input(), &sheen).unwrap();
+        let before = reads.load(Ordering::SeqCst);
+        let read_twice = separate(&input, &sheen).unwrap();
+        assert_eq!(reads.load(Ordering::SeqCst) - before, 2 * slots.len());
+        let before = reads.load(Ordering::SeqCst);
+        let large_sheen = separate(
+            &input,
+            &Settings {
+                release_between_samplings: 0,
+                ..sheen.clone()
+            },
+        )
+        .unwrap();
+        // Let go after stage 1's samples, after the fit and after the outputs.
+        assert_eq!(reads.load(Ordering::SeqCst) - before, 3 * slots.len());
+        assert!(slots.iter().all(|s| !s.is_held()));
+        for (a, b) in large_sheen.views.iter().zip(&held.views) {
+            assert_eq!(a.specular, b.specular);
+        }
+        assert!(slots.iter().all(|s| !s.is_held()));
+        assert!(held.shares.is_some());
+        for (a, b) in read_twice.views.iter().zip(&held.views) {
+            assert_eq!(a.highlight_free, b.highlight_free);
+            assert_eq!(a.specular, b.specular);
         }
     }
 

@@ -340,6 +340,12 @@ pub struct RunArgs {
     /// behaviour before the test, which darkens matte real photographs).
     #[arg(long, value_enum, default_value_t = Switch::On)]
     pub evidence: Switch,
+    /// Robust variant: the common sheen (`solver/src/specular/sheen.rs`): a lobe about the dominant light,
+    /// fitted per region of the surface to the other cues' specular over every view, raises each pixel's
+    /// specular to it, so that a broad sheen every view holds part of goes too. Needs the evidence test.
+    /// Reads each image twice (once for the fit).
+    #[arg(long, value_enum, default_value_t = Switch::On)]
+    pub common_sheen: Switch,
     /// Robust variant, evidence test: multiple z of each view's robust residual spread below which an
     /// excess along the light's colour is not a highlight.
     #[arg(long, value_name = "Z", default_value_t = hlr_solver::specular::evidence::DEFAULT_NOISE_Z)]

@@ -200,6 +200,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             k,
             views: made,
             stages,
+            shares,
         } = sep;
         let counts = made
             .into_par_iter()
@@ -217,6 +218,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             k,
             views: counts,
             stages,
+            shares,
         })
     };
     let sep = match (method, light, mesh.as_ref()) {
@@ -691,6 +693,7 @@ fn settings_from_args(args: &RunArgs, encoding: Encoding, views: &[LoadedView]) 
             spread: args.evidence_spread,
             region: args.evidence_region,
         },
+        sheen: args.common_sheen == crate::cli::Switch::On,
         stage1_grid: args.stage1_grid,
         optimizer: match args.optimizer {
             crate::cli::OptimizerArg::Auto => hlr_solver::Optimizer::Auto,
@@ -966,6 +969,7 @@ fn report_json(
             "specular_prior": settings.robust.prior,
             "ratio_weight": settings.robust.ratio_weight,
             "evidence": settings.evidence,
+            "common_sheen": settings.sheen,
             "robust_rounds": settings.robust.iterations,
             "robust_relaxation": settings.robust.relaxation,
             "lambda_nn": settings.lambda_nn,
@@ -980,6 +984,8 @@ fn report_json(
         },
         "chromaticity": sep.chroma,
         "sh_coefficients": sep.light,
+        // Each cue's part of the removed specular (sums over every sample, linear along the light's colour).
+        "cue_shares": sep.shares,
         "stages": sep.stages.iter().map(|s| json!({
             "model": format!("{:?}", s.model).to_lowercase(),
             "optimizer": s.optimizer,

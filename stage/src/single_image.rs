@@ -113,6 +113,7 @@ pub fn separation_from_single_image(
         k: Vec::new(),
         views,
         stages: Vec::new(),
+        shares: None,
     })
 }
 

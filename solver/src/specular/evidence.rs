@@ -183,6 +183,15 @@ impl ViewEvidence {
             .collect()
     }
 
+    /// The sum over the samples of [`ViewEvidence::gated`] (without making it).
+    pub fn gated_sum(&self, g: &[f32]) -> f64 {
+        g.par_iter()
+            .zip(&self.excess)
+            .zip(&self.confidence)
+            .map(|((&g, &e), &c)| f64::from((g.min(e.max(0.0)) * c).max(0.0)))
+            .sum()
+    }
+
     /// The view's own diffuse of a diffuse value `d`: `gains ⊙ d`.
     pub fn gained(&self, d: [f64; 3]) -> [f64; 3] {
         [0, 1, 2].map(|c| d[c] * f64::from(self.gains[c]))

@@ -4,8 +4,11 @@
 //!   the light's colour, a noise threshold; the per-pixel confidence.
 //! - [`crate::specular::ratio`]: the single-image intensity ratio (Shen 2013) under the multi-view light colour, which sees the
 //!   sheen every view shares.
+//! - [`crate::specular::sheen`]: the common sheen, a lobe about the dominant light fitted per region to the two cues
+//!   above, which carries a broad lobe into the views where every view holds part of it.
 //! - [`crate::specular::fusion`]: the removed specular of a view from the cross-view `g` of [`crate::robust`] and the two above.
 
 pub mod evidence;
 pub mod fusion;
 pub mod ratio;
+pub mod sheen;

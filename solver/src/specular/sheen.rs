@@ -1,0 +1,549 @@
+//! The robust variant's third cue of the specular: the common sheen, the part of a broad lobe that every
+//! view holds, which the cross-view cue cannot see at all and the intensity-ratio cue sees only near the
+//! highlights the cross-view cue keeps.
+//!
+//! The model: the specular of a sample is `k_R · p`, a strength `k_R` per region of the surface times a
+//! predicted lobe `p = max(r · l, 0)^`[`LOBE_EXPONENT`], where `r` is the viewing direction mirrored about
+//! the sample's normal and `l` the dominant light's direction. The paper's mirror model (eq. 4) looks the
+//! specular up in the SH light at `r`; order-2 SH blurs a small source over a hemisphere, so the lobe is
+//! taken about one direction instead. `l` is the squared-`g`-weighted mean of `r` over the cross-view
+//! cue's samples (a highlight's peak is where the mirror direction meets the light). `k_R` is the least
+//! squares fit, through the origin, of the fused specular of the two other cues ([`super::fusion`]) by
+//! `p` over every sample of every view in the region. Where the cues see a highlight in the views near
+//! the mirror direction, the fitted lobe carries it into the views where the cross-view cue saw nothing
+//! because every view holds part of it. The removed specular is `max(g_fused, k_R p)`: the model only adds.
+//!
+//! Why these choices (measured on the suite's `sheen`, `studio` and `matte` captures against their true
+//! specular, EVALUATION.md "The common sheen"):
+//! - The fit is of the fused cues, not of the raw residual `I − D` (which on a matte capture correlates with
+//!   the lobe through misregistration and exposure: it removed 8× the true nothing) nor of the gated
+//!   cross-view `g` alone (which holds a fifth of a broad sheen: the fit then adds nothing).
+//! - `cos⁴` about the mirror direction fitted the renders' GGX lobes (roughness 0.3-0.5, Schlick Fresnel)
+//!   better than GGX itself at one roughness once the light's size and the strength's variation over the
+//!   face are in: correlation 0.82 against 0.78 at α = 0.3 with the true light.
+//! - Regions of [`REGION_SHARE`] of the mesh's bounding-box diagonal: from 3 % to 12 % the error moved by
+//!   under 2 %; smaller regions fit noise.
+//!
+//! Memory: the fine mesh's geometry is released before the rounds ([`crate::pipeline`]), so the model keeps
+//! per fine vertex a normal in three bytes and a region in two ([`SheenGeometry`]); the viewing direction
+//! comes from the pixel's ray (focal lengths and principal point: the lens distortion moves it by under a
+//! degree, far inside the lobe's width).
+
+use rayon::prelude::*;
+
+use crate::samples::ViewSamples;
+
+/// The exponent of the predicted lobe `max(r · l, 0)^n`.
+pub const LOBE_EXPONENT: i32 = 4;
+/// The side of a region (a cell of a grid over the mesh's bounding box), as a share of its diagonal.
+pub const REGION_SHARE: f64 = 0.08;
+/// Regions with fewer samples over all views than this get no sheen (their fit is noise).
+pub const MIN_REGION_SAMPLES: f64 = 64.0;
+/// A region's strength is scaled by how much of its cues' specular the lobe explains,
+/// `R² = (Σ p g)² / (Σ p² Σ g²)`: 0 up to the first value, whole from the second, linear between. Texture or
+/// misregistration that leaks into the cues does not follow the lobe (a matte capture's regions hold
+/// `R²` ≈ 0.04 on average, a sheen's 0.18, with the most sheen where it is highest).
+pub const EXPLAINED: [f64; 2] = [0.1, 0.4];
+/// The model's strength is scaled by the concentration `|Σ g² r| / Σ g²` of the cross-view cue's mirrored
+/// directions: 0 up to the first value, whole from the second. Highlights of a light gather about its
+/// direction (0.7-0.9 on the suite's glossy faces); what a matte capture leaks into the cue scatters (0.37).
+pub const CONCENTRATION: [f64; 2] = [0.45, 0.6];
+
+/// The fit reads the views' images once more than the outputs do: above this many pixels over all views it
+/// reads an evenly spaced subset of them within it ([`fit_views`]). The fit's sums are statistics: on the
+/// suite's captures two or three views spread over the arc fitted within 1-5 % of all ten.
+pub const FIT_PIXELS: u64 = 48_000_000;
+/// The dominant light is found from one sample in this many.
+pub const LIGHT_STRIDE: usize = 7;
+
+/// The views the fit reads, given each view's pixels: all of them where they total at most `budget`, else as
+/// many as fit in it (at least two), evenly spaced over the input's order.
+///
+/// ```
+/// use hlr_solver::specular::sheen::fit_views;
+/// assert_eq!(fit_views(&[100; 4], 1000), vec![0, 1, 2, 3]);
+/// assert_eq!(fit_views(&[100; 12], 300), vec![0, 6, 11]);
+/// assert_eq!(fit_views(&[24_000_000; 12], 48_000_000), vec![0, 11]);
+/// assert_eq!(fit_views(&[500], 100), vec![0]);
+/// ```
+pub fn fit_views(pixels: &[u64], budget: u64) -> Vec<usize> {
+    let n = pixels.len();
+    if pixels.iter().sum::<u64>() <= budget || n <= 2 {
+        return (0..n).collect();
+    }
+    let mean = (pixels.iter().sum::<u64>() / n as u64).max(1);
+    let k = ((budget / mean) as usize).clamp(2, n);
+    (0..k)
+        .map(|i| (i * (n - 1) + (k - 1) / 2) / (k - 1))
+        .collect()
+}
+
+/// The ramp from 0 at `r[0]` to 1 at `r[1]`.
+fn ramp(x: f64, r: [f64; 2]) -> f64 {
+    ((x - r[0]) / (r[1] - r[0])).clamp(0.0, 1.0)
+}
+
+/// What the model keeps of the fine mesh once its geometry is released.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SheenGeometry {
+    /// Each vertex's unit normal, quantised to `round(127 n)`.
+    normals: Vec<[i8; 3]>,
+    /// Each vertex's region.
+    region: Vec<u16>,
+    /// The number of regions.
+    regions: usize,
+}
+
+impl SheenGeometry {
+    /// The geometry of a mesh of `positions` and unit `normals` (one a vertex), cut into regions of
+    /// `share` of its bounding-box diagonal (at most `u16::MAX` of them: larger cells where that binds).
+    pub fn from_mesh(positions: &[[f32; 3]], normals: &[[f32; 3]], share: f64) -> SheenGeometry {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in positions {
+            for a in 0..3 {
+                lo[a] = lo[a].min(f64::from(p[a]));
+                hi[a] = hi[a].max(f64::from(p[a]));
+            }
+        }
+        let ext = [0, 1, 2].map(|a| (hi[a] - lo[a]).max(0.0));
+        let diag = (ext[0] * ext[0] + ext[1] * ext[1] + ext[2] * ext[2]).sqrt();
+        let mut side = (share * diag).max(1e-9);
+        let dims = |side: f64| ext.map(|e| ((e / side).floor() as usize + 1).max(1));
+        while dims(side).iter().product::<usize>() > usize::from(u16::MAX) {
+            side *= 1.25;
+        }
+        let d = dims(side);
+        let region = positions
+            .par_iter()
+            .map(|p| {
+                let cell = [0, 1, 2].map(|a| {
+                    let c = ((f64::from(p[a]) - lo[a]) / side).floor();
+                    if c.is_finite() {
+                        (c.max(0.0) as usize).min(d[a] - 1)
+                    } else {
+                        0
+                    }
+                });
+                (cell[0] + d[0] * (cell[1] + d[1] * cell[2])) as u16
+            })
+            .collect();
+        let normals = normals
+            .par_iter()
+            .map(|n| n.map(|c| (c.clamp(-1.0, 1.0) * 127.0).round() as i8))
+            .collect();
+        SheenGeometry {
+            normals,
+            region,
+            regions: d.iter().product(),
+        }
+    }
+
+    /// The number of regions.
+    pub fn regions(&self) -> usize {
+        self.regions
+    }
+
+    /// Sample `s`'s unit normal (its vertices' normals blended, renormalised) and region (its first
+    /// vertex's).
+    fn normal_and_region(&self, view: &ViewSamples, s: usize) -> ([f64; 3], usize) {
+        let ids = view.vertex_ids(s);
+        let w = view.weights(s);
+        let mut n = [0.0; 3];
+        for t in 0..3 {
+            let q = self.normals[ids[t] as usize];
+            for a in 0..3 {
+                n[a] += w[t] * f64::from(q[a]);
+            }
+        }
+        (unit(n), usize::from(self.region[ids[0] as usize]))
+    }
+}
+
+fn add_sums(a: &mut [[f64; 4]], b: &[[f64; 4]]) {
+    for (x, y) in a.iter_mut().zip(b) {
+        for k in 0..4 {
+            x[k] += y[k];
+        }
+    }
+}
+
+fn unit(v: [f64; 3]) -> [f64; 3] {
+    let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    if l > 1e-12 {
+        v.map(|x| x / l)
+    } else {
+        [0.0, 0.0, 1.0]
+    }
+}
+
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// The rays of one view's pixels, as far as the lobe needs them: a pinhole of the camera's focal lengths and
+/// principal point, turned into the world frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewRays {
+    /// `world_from_cam`'s rotation (the transpose of `cam_from_world`'s), row-major.
+    pub rotation: [[f64; 3]; 3],
+    /// Focal lengths in pixels.
+    pub focal: [f64; 2],
+    /// Principal point in pixels.
+    pub principal: [f64; 2],
+    /// Image width (to turn a pixel index into its column and row).
+    pub width: u32,
+}
+
+impl ViewRays {
+    /// The unit direction from the surface to the camera at pixel index `pixel` (pixel centres at `+0.5`,
+    /// as COLMAP's).
+    pub fn to_camera(&self, pixel: u32) -> [f64; 3] {
+        let x = f64::from(pixel % self.width) + 0.5;
+        let y = f64::from(pixel / self.width) + 0.5;
+        let c = [
+            (x - self.principal[0]) / self.focal[0],
+            (y - self.principal[1]) / self.focal[1],
+            1.0,
+        ];
+        let r = self.rotation;
+        unit([0, 1, 2].map(|a| -(r[a][0] * c[0] + r[a][1] * c[1] + r[a][2] * c[2])))
+    }
+}
+
+/// The viewing direction `o` mirrored about the unit normal `n`: `2 (n · o) n − o`.
+///
+/// ```
+/// use hlr_solver::specular::sheen::mirrored;
+/// let r = mirrored([0.0, 0.0, 1.0], [0.6, 0.0, 0.8]);
+/// assert!((r[0] + 0.6).abs() < 1e-12 && r[1].abs() < 1e-12 && (r[2] - 0.8).abs() < 1e-12);
+/// ```
+pub fn mirrored(n: [f64; 3], o: [f64; 3]) -> [f64; 3] {
+    let no = dot(n, o);
+    [0, 1, 2].map(|a| 2.0 * no * n[a] - o[a])
+}
+
+/// The predicted lobe `max(r · l, 0)^`[`LOBE_EXPONENT`] at the mirrored direction `r` for the light `l`.
+///
+/// ```
+/// use hlr_solver::specular::sheen::lobe;
+/// assert_eq!(lobe([0.0, 0.0, 1.0], [0.0, 0.0, 1.0]), 1.0);
+/// assert_eq!(lobe([0.0, 0.0, -1.0], [0.0, 0.0, 1.0]), 0.0);
+/// assert!((lobe([0.6, 0.0, 0.8], [0.0, 0.0, 1.0]) - 0.8f64.powi(4)).abs() < 1e-12);
+/// ```
+pub fn lobe(r: [f64; 3], l: [f64; 3]) -> f64 {
+    dot(r, l).max(0.0).powi(LOBE_EXPONENT)
+}
+
+/// Each sample's mirrored direction and region, in parallel.
+fn reflections<'a>(
+    geometry: &'a SheenGeometry,
+    view: &'a ViewSamples,
+    rays: &'a ViewRays,
+) -> impl IndexedParallelIterator<Item = ([f64; 3], usize)> + 'a {
+    (0..view.len())
+        .into_par_iter()
+        .with_min_len(4096)
+        .map(move |s| {
+            let (n, region) = geometry.normal_and_region(view, s);
+            (mirrored(n, rays.to_camera(view.pixel[s])), region)
+        })
+}
+
+/// The sums that give the dominant light: `Σ g² r` over one sample in `stride` of a view (add the views'
+/// together).
+pub fn light_sums(
+    geometry: &SheenGeometry,
+    view: &ViewSamples,
+    rays: &ViewRays,
+    g: &[f32],
+    stride: usize,
+) -> [f64; 4] {
+    (0..view.len())
+        .into_par_iter()
+        .step_by(stride.max(1))
+        .with_min_len(1024)
+        .map(|s| {
+            let w = f64::from(g[s].max(0.0)).powi(2);
+            if w == 0.0 {
+                return [0.0; 4];
+            }
+            let (n, _) = geometry.normal_and_region(view, s);
+            let r = mirrored(n, rays.to_camera(view.pixel[s]));
+            [w * r[0], w * r[1], w * r[2], w]
+        })
+        .reduce(|| [0.0; 4], |a, b| [0, 1, 2, 3].map(|k| a[k] + b[k]))
+}
+
+/// The dominant light's direction from the summed [`light_sums`], with the concentration of the mirrored
+/// directions about it (`|Σ g² r| / Σ g²`, 1 where they all agree); `None` where no sample holds a specular.
+pub fn light_from_sums(sums: [f64; 4]) -> Option<([f64; 3], f64)> {
+    let v = [sums[0], sums[1], sums[2]];
+    let l = dot(v, v).sqrt();
+    (sums[3] > 0.0 && l > 1e-12 * sums[3]).then(|| (v.map(|x| x / l), l / sums[3]))
+}
+
+/// The fit's sums per region, `(Σ p g, Σ p², Σ g², samples)`, over the views added so far.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SheenFit {
+    light: [f64; 3],
+    concentration: f64,
+    sums: Vec<[f64; 4]>,
+}
+
+impl SheenFit {
+    /// An empty fit for the light `light`, whose concentration is `concentration` ([`light_from_sums`]),
+    /// over the regions of `geometry`.
+    pub fn new(geometry: &SheenGeometry, (light, concentration): ([f64; 3], f64)) -> SheenFit {
+        SheenFit {
+            light,
+            concentration,
+            sums: vec![[0.0; 4]; geometry.regions()],
+        }
+    }
+
+    /// Adds one view's fused specular `g` (one a sample).
+    pub fn add_view(
+        &mut self,
+        geometry: &SheenGeometry,
+        view: &ViewSamples,
+        rays: &ViewRays,
+        g: &[f32],
+    ) {
+        let regions = self.sums.len();
+        let light = self.light;
+        let view_sums = reflections(geometry, view, rays)
+            .zip(g.par_iter())
+            .fold(
+                || vec![[0.0; 4]; regions],
+                |mut acc, ((r, region), &g)| {
+                    let p = lobe(r, light);
+                    let g = f64::from(g.max(0.0));
+                    let a = &mut acc[region];
+                    a[0] += p * g;
+                    a[1] += p * p;
+                    a[2] += g * g;
+                    a[3] += 1.0;
+                    acc
+                },
+            )
+            .reduce(
+                || vec![[0.0; 4]; regions],
+                |mut a, b| {
+                    add_sums(&mut a, &b);
+                    a
+                },
+            );
+        add_sums(&mut self.sums, &view_sums);
+    }
+
+    /// The fitted model: each region's strength `k_R = Σ p g / Σ p²`, scaled by the ramps of its `R²`
+    /// ([`EXPLAINED`]) and of the light's concentration ([`CONCENTRATION`]); 0 where it has fewer than
+    /// [`MIN_REGION_SAMPLES`] samples or no lobe.
+    pub fn model(&self) -> SheenModel {
+        let trust = ramp(self.concentration, CONCENTRATION);
+        let strength = self
+            .sums
+            .iter()
+            .map(|&[pg, pp, gg, n]| {
+                if n >= MIN_REGION_SAMPLES && pp > 1e-12 && gg > 0.0 {
+                    let explained = pg * pg / (pp * gg);
+                    (trust * ramp(explained, EXPLAINED) * (pg / pp).max(0.0)) as f32
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        SheenModel {
+            light: self.light,
+            strength,
+        }
+    }
+}
+
+/// The fitted common sheen: the light's direction and each region's strength.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SheenModel {
+    /// The dominant light's unit direction (world frame, towards the light).
+    pub light: [f64; 3],
+    /// Each region's `k_R`.
+    pub strength: Vec<f32>,
+}
+
+impl SheenModel {
+    /// Raises each sample's specular `g` to the model's `k_R p` where that is more; returns how much it
+    /// added, summed over the samples.
+    pub fn raise(
+        &self,
+        geometry: &SheenGeometry,
+        view: &ViewSamples,
+        rays: &ViewRays,
+        g: &mut [f32],
+    ) -> f64 {
+        g.par_iter_mut()
+            .enumerate()
+            .with_min_len(4096)
+            .map(|(s, g)| {
+                let ids = view.vertex_ids(s);
+                let k = self.strength[usize::from(geometry.region[ids[0] as usize])];
+                if k <= 0.0 {
+                    return 0.0;
+                }
+                let (n, _) = geometry.normal_and_region(view, s);
+                let r = mirrored(n, rays.to_camera(view.pixel[s]));
+                let m = (f64::from(k) * lobe(r, self.light)) as f32;
+                if m > *g {
+                    let added = f64::from(m - g.max(0.0));
+                    *g = m;
+                    added
+                } else {
+                    0.0
+                }
+            })
+            .sum()
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
+mod tests {
+    use super::*;
+    use crate::test_scene::problem_with_random_images;
+
+    fn rays_of(view: &ViewSamples) -> ViewRays {
+        ViewRays {
+            rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            focal: [50.0, 50.0],
+            principal: [f64::from(view.width) / 2.0, f64::from(view.height) / 2.0],
+            width: view.width,
+        }
+    }
+
+    #[test]
+    fn the_centre_pixel_looks_back_along_the_optical_axis() {
+        let rays = ViewRays {
+            rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            focal: [100.0, 100.0],
+            principal: [10.5, 5.5],
+            width: 21,
+        };
+        let o = rays.to_camera(5 * 21 + 10);
+        assert!(o[0].abs() < 1e-12 && o[1].abs() < 1e-12 && (o[2] + 1.0).abs() < 1e-12);
+        // A pixel to the right sees a ray to +x: the direction back to the camera leans to −x.
+        assert!(rays.to_camera(5 * 21 + 20)[0] < 0.0);
+    }
+
+    #[test]
+    fn regions_cut_the_bounding_box_and_normals_survive_quantisation() {
+        let positions: Vec<[f32; 3]> = (0..1000)
+            .map(|i| [(i % 10) as f32, ((i / 10) % 10) as f32, (i / 100) as f32])
+            .collect();
+        let normals: Vec<[f32; 3]> = (0..1000).map(|_| [0.6, 0.0, 0.8]).collect();
+        let g = SheenGeometry::from_mesh(&positions, &normals, 0.25);
+        // Diagonal 9√3 ≈ 15.6, cells of 3.9: 3 a side.
+        assert_eq!(g.regions(), 27);
+        assert_eq!(g.region[0], 0);
+        assert_eq!(usize::from(g.region[999]), 26);
+        assert_ne!(g.region[0], g.region[999]);
+        let n = g.normals[0].map(|c| f64::from(c) / 127.0);
+        assert!((n[0] - 0.6).abs() < 0.005 && (n[2] - 0.8).abs() < 0.005);
+        // However small the share, the regions stay within u16.
+        let fine = SheenGeometry::from_mesh(&positions, &normals, 1e-6);
+        assert!(fine.regions() <= usize::from(u16::MAX));
+    }
+
+    #[test]
+    fn a_lobe_seen_in_some_views_is_fitted_and_carried_into_all() {
+        let problem = problem_with_random_images(3, 2, 1, 48);
+        let geometry = SheenGeometry::from_mesh(&problem.positions, &problem.normals, 10.0);
+        assert_eq!(geometry.regions(), 1);
+        let view = &problem.views[0];
+        let rays = rays_of(view);
+        let refl: Vec<[f64; 3]> = reflections(&geometry, view, &rays)
+            .map(|(r, _)| r)
+            .collect();
+        // The light straight along the mean mirrored direction: every sample sees some of its lobe.
+        let mut mean = [0.0; 3];
+        for r in &refl {
+            for a in 0..3 {
+                mean[a] += r[a];
+            }
+        }
+        let light = unit(mean);
+        let truth: Vec<f32> = refl
+            .iter()
+            .map(|&r| (0.3 * lobe(r, light)) as f32)
+            .collect();
+        // The cues see the lobe only where it is over half its peak.
+        let peak = truth.iter().cloned().fold(0.0f32, f32::max);
+        let seen: Vec<f32> = truth
+            .iter()
+            .map(|&t| if t > 0.5 * peak { t } else { 0.0 })
+            .collect();
+        let sums = light_sums(&geometry, view, &rays, &seen, 1);
+        // One sample in seven finds nearly the same light.
+        let (sparse, _) = light_from_sums(light_sums(&geometry, view, &rays, &seen, 7)).unwrap();
+        assert!(dot(sparse, light) > 0.9);
+        let (found, concentration) = light_from_sums(sums).unwrap();
+        assert!(dot(found, light) > 0.9, "{found:?} against {light:?}");
+        assert!(concentration > CONCENTRATION[1], "{concentration}");
+        let mut fit = SheenFit::new(&geometry, (light, concentration));
+        fit.add_view(&geometry, view, &rays, &seen);
+        let model = fit.model();
+        assert!(
+            model.strength[0] > 0.1 && model.strength[0] <= 0.3,
+            "{:?}",
+            model.strength
+        );
+        let mut g = seen.clone();
+        let added = model.raise(&geometry, view, &rays, &mut g);
+        assert!(added > 0.0);
+        for ((&before, &after), &t) in seen.iter().zip(&g).zip(&truth) {
+            // The model only adds, and where the cues saw nothing it now holds part of the lobe.
+            assert!(after >= before);
+            assert!(after <= t.max(before) + 1e-6);
+        }
+        let missed_before: f32 = truth.iter().zip(&seen).map(|(t, s)| t - s).sum();
+        let missed_after: f32 = truth.iter().zip(&g).map(|(t, s)| (t - s).abs()).sum();
+        assert!(
+            missed_after < 0.6 * missed_before,
+            "{missed_after} against {missed_before}"
+        );
+        // No specular seen: no lobe fitted, nothing added.
+        let mut none = SheenFit::new(&geometry, (light, 1.0));
+        none.add_view(&geometry, view, &rays, &vec![0.0; view.len()]);
+        let mut g0 = vec![0.0; view.len()];
+        assert_eq!(none.model().raise(&geometry, view, &rays, &mut g0), 0.0);
+        assert!(g0.iter().all(|&x| x == 0.0));
+        assert_eq!(light_from_sums([0.0; 4]), None);
+        // Mirrored directions that scatter: no trust in the light, no sheen.
+        let mut scattered = SheenFit::new(&geometry, (light, 0.3));
+        scattered.add_view(&geometry, view, &rays, &seen);
+        assert!(scattered.model().strength.iter().all(|&k| k == 0.0));
+    }
+
+    #[test]
+    fn a_specular_the_lobe_does_not_explain_gets_no_strength() {
+        let problem = problem_with_random_images(3, 2, 1, 48);
+        let geometry = SheenGeometry::from_mesh(&problem.positions, &problem.normals, 10.0);
+        let view = &problem.views[0];
+        let rays = rays_of(view);
+        let refl: Vec<[f64; 3]> = reflections(&geometry, view, &rays)
+            .map(|(r, _)| r)
+            .collect();
+        let light = unit(refl[0]);
+        // Speckle: every seventh sample, wherever the lobe is.
+        let speckle: Vec<f32> = (0..view.len())
+            .map(|s| if s % 7 == 0 { 0.2 } else { 0.0 })
+            .collect();
+        let mut fit = SheenFit::new(&geometry, (light, 1.0));
+        fit.add_view(&geometry, view, &rays, &speckle);
+        let [pg, pp, gg, _] = fit.sums[0];
+        assert!(
+            pg * pg / (pp * gg) < EXPLAINED[0],
+            "R² {}",
+            pg * pg / (pp * gg)
+        );
+        assert!(fit.model().strength.iter().all(|&k| k == 0.0));
+    }
+}
