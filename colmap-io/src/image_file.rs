@@ -874,6 +874,32 @@ pub(crate) fn encode_image<W: Write + std::io::Seek>(
     written.map_err(|e| image_error(path, e))
 }
 
+/// Writes `codes` (one byte a pixel, row-major, `width × height`) as an 8-bit grey PNG, with the encoder
+/// settings of [`write_image`]. For maps whose values are already bytes (a confidence): no float image of three
+/// channels is made on the way (at 6000 × 4000 that was 288 MB and a second of page faults a view).
+pub fn write_grey8_png(
+    path: impl AsRef<Path>,
+    width: u32,
+    height: u32,
+    codes: &[u8],
+) -> Result<()> {
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::ImageEncoder;
+    let path = path.as_ref();
+    if codes.len() as u64 != u64::from(width) * u64::from(height) {
+        return Err(Error::image(
+            path,
+            format!("{} bytes for a {width} × {height} grey image", codes.len()),
+        ));
+    }
+    let file = File::create(path).map_err(|e| Error::io(path, e))?;
+    let mut out = BufWriter::new(file);
+    PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Avg)
+        .write_image(codes, width, height, image::ExtendedColorType::L8)
+        .map_err(|e| image_error(path, e))?;
+    out.flush().map_err(|e| Error::io(path, e))
+}
+
 /// Writes `image` as a linear 32-bit float RGB OpenEXR file (run-length compression, lossless).
 pub fn write_exr(path: impl AsRef<Path>, image: &RgbImage) -> Result<()> {
     let path = path.as_ref();
@@ -1086,6 +1112,20 @@ pub fn image_dimensions(path: impl AsRef<Path>) -> Result<(u32, u32)> {
 #[allow(clippy::unwrap_used)] // Tests may unwrap (project rule); library code never does.
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_grey_png_holds_its_bytes_and_a_short_buffer_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.png");
+        let codes: Vec<u8> = (0..7 * 5).map(|i| (i * 37 % 256) as u8).collect();
+        write_grey8_png(&path, 7, 5, &codes).unwrap();
+        let back = image::open(&path).unwrap();
+        assert_eq!(back.color(), image::ColorType::L8);
+        assert_eq!(back.to_luma8().into_raw(), codes);
+        let e = write_grey8_png(dir.path().join("short.png"), 7, 6, &codes).unwrap_err();
+        assert!(e.to_string().contains("short.png"), "{e}");
+        assert!(!dir.path().join("short.png").exists());
+    }
     use crate::srgb::{linear_from_srgb8, srgb8_from_linear};
     use proptest::prelude::*;
 

@@ -37,8 +37,8 @@ pub use database::{
 pub use error::{Error, Result};
 pub use image_file::{
     check_dimensions, check_size, image_dimensions, read_image, read_image_header,
-    read_image_stored, write_exr, write_image, Encoding, FileFormat, ImageInfo, RgbImage,
-    StoredImage,
+    read_image_stored, write_exr, write_grey8_png, write_image, Encoding, FileFormat, ImageInfo,
+    RgbImage, StoredImage,
 };
 pub use image_integrity::check_image_integrity;
 pub use mesh::{read_ply, write_ply, Mesh, MeshDefects};

@@ -745,9 +745,6 @@ fn write_view(
         confidence,
         ..
     } = vs;
-    if !confidence.is_empty() {
-        write_confidence(out, name, w, h, &confidence)?;
-    }
     let assets = out.root().join(crate::report::REPORT_ASSETS);
     // The page's pictures cost only the page when they fail (it then makes them from the files).
     let thumbnail = |of: ViewThumbnail<'_>| {
@@ -760,10 +757,25 @@ fn write_view(
     };
     let t0 = std::time::Instant::now();
     let diffuse = rgb_image(w, h, diffuse);
-    write_exr(
-        out.file(&format!("hlr/diffuse-linear/{name}.exr"))?,
-        &diffuse,
-    )?;
+    // The confidence map (one byte a pixel) is encoded beside the diffuse EXR.
+    let (confidence_png, diffuse_exr) = rayon::join(
+        || {
+            if confidence.is_empty() {
+                Ok(())
+            } else {
+                write_confidence(out, name, w, h, &confidence)
+            }
+        },
+        || -> Result<()> {
+            write_exr(
+                out.file(&format!("hlr/diffuse-linear/{name}.exr"))?,
+                &diffuse,
+            )?;
+            Ok(())
+        },
+    );
+    confidence_png.and(diffuse_exr)?;
+    drop(confidence);
     let mut spec = diffuse;
     specular_rgb_into(&specular, chroma, &mut spec.data);
     drop(specular);
@@ -826,24 +838,11 @@ fn write_confidence(
     h: u32,
     confidence: &[u8],
 ) -> Result<()> {
-    let grey = rgb_image(
+    colmap_io::write_grey8_png(
+        out.file(&format!("hlr/confidence/{name}.png"))?,
         w,
         h,
-        confidence
-            .iter()
-            .flat_map(|&c| [f32::from(c) / 255.0; 3])
-            .collect(),
-    );
-    let info = ImageInfo {
-        format: colmap_io::FileFormat::Png,
-        bit_depth: 8,
-        channels: 1,
-        encoding: Encoding::Linear,
-    };
-    colmap_io::write_image(
-        out.file(&format!("hlr/confidence/{name}.png"))?,
-        &grey,
-        &info,
+        confidence,
     )?;
     Ok(())
 }
