@@ -529,9 +529,22 @@ pub fn chroma_trust(d: [f64; 3], chroma: [f64; 3]) -> f32 {
         return 0.0;
     }
     let cos = ((d[0] * chroma[0] + d[1] * chroma[1] + d[2] * chroma[2]) / norm).clamp(-1.0, 1.0);
+    // Most surfaces are far from the light's colour or on it: only the angles between need the arc cosine
+    // (at 6000 × 4000 it had been 5 % of the outputs' time).
+    if cos <= TRUST_FULL_COS {
+        return 1.0;
+    }
+    if cos >= TRUST_NONE_COS {
+        return 0.0;
+    }
     let deg = cos.acos().to_degrees();
     ((deg - 3.0) / 7.0).clamp(0.0, 1.0) as f32
 }
+
+/// `cos 10°`: at this angle from the light's colour and beyond, the ratio cue has its full trust.
+const TRUST_FULL_COS: f64 = 0.984_807_753_012_208;
+/// `cos 3°`: at this angle and nearer, none.
+const TRUST_NONE_COS: f64 = 0.998_629_534_754_573_8;
 
 /// The lower bound of the specular at a saturated pixel: a highlight adds `g C` to every channel, so a
 /// channel below `saturation` gives `g` exactly and a clipped one only a lower bound, `(sat − D) / C`. The
@@ -566,6 +579,22 @@ pub fn saturated_excess(i: [f32; 3], d: [f64; 3], chroma: [f64; 3], saturation: 
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn the_trust_shortcuts_agree_with_the_angle() {
+        assert!((TRUST_FULL_COS - 10f64.to_radians().cos()).abs() < 1e-15);
+        assert!((TRUST_NONE_COS - 3f64.to_radians().cos()).abs() < 1e-15);
+        let white = [1.0 / 3f64.sqrt(); 3];
+        for i in 0..2000 {
+            // Colours from the light's own out to far from it, and those at the two thresholds.
+            let t = f64::from(i) / 2000.0;
+            let d = [0.5 + 0.3 * t, 0.5 - 0.1 * t * t, 0.5 - 0.25 * t];
+            let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            let cos = (d.iter().zip(&white).map(|(a, b)| a * b).sum::<f64>() / norm).clamp(-1.0, 1.0);
+            let exact = ((cos.acos().to_degrees() - 3.0) / 7.0).clamp(0.0, 1.0) as f32;
+            assert!((chroma_trust(d, white) - exact).abs() < 1e-6, "{d:?}");
+        }
+    }
 
     proptest! {
         #[test]
