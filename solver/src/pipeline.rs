@@ -854,6 +854,10 @@ fn robust_stage(
         .map(|chroma| robust_rounds(fine, sheen, chroma, settings, levels, on_iteration)))
 }
 
+/// What [`fine_problem`] makes: the fine problem, the light's chromaticity from the views (where they give one)
+/// and what the common sheen keeps of the fine geometry (where it runs).
+type FineParts = (Problem, Option<[f64; 3]>, Option<SheenGeometry>);
+
 /// The robust stage's problem: the input mesh (whose unit normals are `normals`) subdivided `levels`
 /// times, its samples, and the light's chromaticity from the views' cross-view differences (`None` where
 /// they give none). The geometry is released: the rounds and the outputs read only the samples, and the
@@ -868,7 +872,7 @@ fn fine_problem(
     levels: u32,
     normals: &[[f32; 3]],
     coarse: Option<(Vec<ViewSamples>, Vec<SampleFaces>)>,
-) -> Result<(Problem, Option<[f64; 3]>, Option<SheenGeometry>), SolverError> {
+) -> Result<FineParts, SolverError> {
     let mut fine_mesh = subdivided(input.vertices, input.faces, Some(normals), None, levels)
         .map_err(SolverError::Mesh)?;
     let t_fine = std::time::Instant::now();

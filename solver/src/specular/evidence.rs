@@ -590,7 +590,8 @@ mod tests {
             let t = f64::from(i) / 2000.0;
             let d = [0.5 + 0.3 * t, 0.5 - 0.1 * t * t, 0.5 - 0.25 * t];
             let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-            let cos = (d.iter().zip(&white).map(|(a, b)| a * b).sum::<f64>() / norm).clamp(-1.0, 1.0);
+            let cos =
+                (d.iter().zip(&white).map(|(a, b)| a * b).sum::<f64>() / norm).clamp(-1.0, 1.0);
             let exact = ((cos.acos().to_degrees() - 3.0) / 7.0).clamp(0.0, 1.0) as f32;
             assert!((chroma_trust(d, white) - exact).abs() < 1e-6, "{d:?}");
         }
