@@ -16,8 +16,9 @@
 //! Why these choices (measured on the suite's `sheen`, `studio` and `matte` captures against their true
 //! specular, EVALUATION.md "The common sheen"):
 //! - The fit is of the fused cues, not of the raw residual `I − D` (which on a matte capture correlates with
-//!   the lobe through misregistration and exposure: it removed 8× the true nothing) nor of the gated
-//!   cross-view `g` alone (which holds a fifth of a broad sheen: the fit then adds nothing).
+//!   the lobe through misregistration and exposure: its removed specular's error was eight times the two
+//!   cues') nor of the gated cross-view `g` alone (which holds a twentieth of a broad sheen: the fit then adds
+//!   next to nothing).
 //! - `cos⁴` about the mirror direction fitted the renders' GGX lobes (roughness 0.3-0.5, Schlick Fresnel)
 //!   better than GGX itself at one roughness once the light's size and the strength's variation over the
 //!   face are in: correlation 0.82 against 0.78 at α = 0.3 with the true light.
