@@ -184,8 +184,8 @@ pub struct Settings {
     pub evidence: EvidenceSettings,
     /// The robust variant's common sheen ([`crate::specular::sheen`]): a lobe about the dominant light,
     /// fitted per region to the fused cues, raises each sample's specular to it. Runs only with the
-    /// evidence test (its fit reads the gated cues). Each image is read twice: once for the fit, once for
-    /// the outputs.
+    /// evidence test (its fit reads the gated cues). The fit makes the cues of its views once more
+    /// ([`crate::specular::sheen::fit_views`]); a large capture's images are read again for it.
     pub sheen: bool,
     /// The robust variant fits stage 1 on the pixels of a `stage1_grid`-pixel grid (one in `stage1_grid²`;
     /// 1: all). There stage 1 only gives the SH light (for the albedo and `lighting.json`), the stage-2
@@ -1199,8 +1199,9 @@ fn view_rays(view: &ViewInput<'_>) -> Option<ViewRays> {
 }
 
 /// The common sheen's model ([`crate::specular::sheen`]): the dominant light from the cross-view `g`, then
-/// each region's strength fitted to every view's fused cues. Each view's image is read for its ratio cue
-/// and let go again (the outputs read it once more). `None` where no sample holds a specular.
+/// each region's strength fitted to the fused cues of the views [`fit_views`] picks. A large capture's images
+/// are read for their ratio cue and let go again (the outputs read them once more); a small one's stay held.
+/// `None` where no sample holds a specular.
 fn common_sheen(
     input: &SceneInput<'_>,
     settings: &Settings,
@@ -1214,9 +1215,7 @@ fn common_sheen(
     for ((view, view_in), g) in fine.views.iter().zip(&input.views).zip(&result.g) {
         if let Some(rays) = view_rays(view_in) {
             let s = light_sums(&geometry, view, &rays, g, LIGHT_STRIDE);
-            for k in 0..4 {
-                sums[k] += s[k];
-            }
+            sums = std::array::from_fn(|k| sums[k] + s[k]);
         }
     }
     let Some(light) = light_from_sums(sums) else {

@@ -343,7 +343,8 @@ pub struct RunArgs {
     /// Robust variant: the common sheen (`solver/src/specular/sheen.rs`): a lobe about the dominant light,
     /// fitted per region of the surface to the other cues' specular over every view, raises each pixel's
     /// specular to it, so that a broad sheen every view holds part of goes too. Needs the evidence test.
-    /// Reads each image twice (once for the fit).
+    /// The fit makes the cues of its views once more (all views up to 48 Mpixel in all, else an evenly
+    /// spaced subset), reading a large capture's images again.
     #[arg(long, value_enum, default_value_t = Switch::On)]
     pub common_sheen: Switch,
     /// Robust variant, evidence test: multiple z of each view's robust residual spread below which an

@@ -145,11 +145,14 @@ impl SheenGeometry {
         self.regions
     }
 
-    /// Sample `s`'s unit normal (its vertices' normals blended, renormalised) and region (its first
-    /// vertex's).
-    fn normal_and_region(&self, view: &ViewSamples, s: usize) -> ([f64; 3], usize) {
-        let ids = view.vertex_ids(s);
-        let w = view.weights(s);
+    /// The region of a sample whose triangle has the vertices `ids` (its first vertex's).
+    fn region_of(&self, ids: [u32; 3]) -> usize {
+        usize::from(self.region[ids[0] as usize])
+    }
+
+    /// The unit normal at barycentric weights `w` of the triangle `ids` (its vertices' normals blended,
+    /// renormalised).
+    fn normal_at(&self, ids: [u32; 3], w: [f64; 3]) -> [f64; 3] {
         let mut n = [0.0; 3];
         for t in 0..3 {
             let q = self.normals[ids[t] as usize];
@@ -157,7 +160,7 @@ impl SheenGeometry {
                 n[a] += w[t] * f64::from(q[a]);
             }
         }
-        (unit(n), usize::from(self.region[ids[0] as usize]))
+        unit(n)
     }
 }
 
@@ -236,6 +239,18 @@ pub fn lobe(r: [f64; 3], l: [f64; 3]) -> f64 {
     dot(r, l).max(0.0).powi(LOBE_EXPONENT)
 }
 
+/// Sample `s`'s mirrored direction, given its triangle's vertices `ids`.
+fn reflection_at(
+    geometry: &SheenGeometry,
+    view: &ViewSamples,
+    rays: &ViewRays,
+    s: usize,
+    ids: [u32; 3],
+) -> [f64; 3] {
+    let n = geometry.normal_at(ids, view.weights(s));
+    mirrored(n, rays.to_camera(view.pixel[s]))
+}
+
 /// Each sample's mirrored direction and region, in parallel.
 fn reflections<'a>(
     geometry: &'a SheenGeometry,
@@ -246,8 +261,11 @@ fn reflections<'a>(
         .into_par_iter()
         .with_min_len(4096)
         .map(move |s| {
-            let (n, region) = geometry.normal_and_region(view, s);
-            (mirrored(n, rays.to_camera(view.pixel[s])), region)
+            let ids = view.vertex_ids(s);
+            (
+                reflection_at(geometry, view, rays, s, ids),
+                geometry.region_of(ids),
+            )
         })
 }
 
@@ -269,8 +287,7 @@ pub fn light_sums(
             if w == 0.0 {
                 return [0.0; 4];
             }
-            let (n, _) = geometry.normal_and_region(view, s);
-            let r = mirrored(n, rays.to_camera(view.pixel[s]));
+            let r = reflection_at(geometry, view, rays, s, view.vertex_ids(s));
             [w * r[0], w * r[1], w * r[2], w]
         })
         .reduce(|| [0.0; 4], |a, b| [0, 1, 2, 3].map(|k| a[k] + b[k]))
@@ -386,12 +403,11 @@ impl SheenModel {
             .with_min_len(4096)
             .map(|(s, g)| {
                 let ids = view.vertex_ids(s);
-                let k = self.strength[usize::from(geometry.region[ids[0] as usize])];
+                let k = self.strength[geometry.region_of(ids)];
                 if k <= 0.0 {
                     return 0.0;
                 }
-                let (n, _) = geometry.normal_and_region(view, s);
-                let r = mirrored(n, rays.to_camera(view.pixel[s]));
+                let r = reflection_at(geometry, view, rays, s, ids);
                 let m = (f64::from(k) * lobe(r, self.light)) as f32;
                 if m > *g {
                     let added = f64::from(m - g.max(0.0));
