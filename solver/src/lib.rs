@@ -37,6 +37,8 @@ pub mod raster;
 pub mod reduce;
 /// The default variant's stage 2: L1 prior on the specular, diffuse at pixel resolution, alternating closed forms.
 pub mod robust;
+/// A view's samples as an image: bounding box, scatter and gather, blur and running maximum.
+pub mod sample_image;
 /// The usable pixels of every view (Ω_j) with triangles, weights and colours; saturation; mirror directions.
 pub mod samples;
 /// Real spherical harmonics of order 2: lighting radiance, Lambertian shading, sphere directions.

@@ -32,7 +32,7 @@
 use rayon::prelude::*;
 
 use crate::model::render3_at;
-use crate::robust::blurred_over_samples;
+use crate::sample_image::{block_means, blurred_over_samples, square_max_over_samples};
 use crate::samples::ViewSamples;
 
 /// The default multiple of the view's robust residual spread below which an excess is not evidence.
@@ -247,86 +247,6 @@ pub fn view_gains(view: &ViewSamples, diffuse: &[[f32; 3]]) -> [f32; 3] {
     })
 }
 
-/// The running maximum of `src` over windows of `2 radius + 1` (clipped at the ends), into `dst`.
-///
-/// van Herk / Gil-Werman: prefix and suffix maxima over blocks of the window's length, so the cost is three
-/// comparisons a value whatever the radius.
-pub fn running_max(src: &[f32], radius: usize, dst: &mut [f32]) {
-    let n = src.len();
-    if n == 0 {
-        return;
-    }
-    let k = 2 * radius + 1;
-    let mut prefix = vec![f32::NEG_INFINITY; n];
-    let mut suffix = vec![f32::NEG_INFINITY; n];
-    for start in (0..n).step_by(k) {
-        let end = (start + k).min(n);
-        let mut m = f32::NEG_INFINITY;
-        for i in start..end {
-            m = m.max(src[i]);
-            prefix[i] = m;
-        }
-        m = f32::NEG_INFINITY;
-        for i in (start..end).rev() {
-            m = m.max(src[i]);
-            suffix[i] = m;
-        }
-    }
-    for (i, out) in dst.iter_mut().enumerate().take(n) {
-        let lo = i.saturating_sub(radius);
-        let hi = (i + radius).min(n - 1);
-        // The window [lo, hi] spans at most two blocks: the suffix of lo's and the prefix of hi's.
-        *out = if lo / k == hi / k {
-            src[lo..=hi]
-                .iter()
-                .copied()
-                .fold(f32::NEG_INFINITY, f32::max)
-        } else {
-            suffix[lo].max(prefix[hi])
-        };
-    }
-}
-
-/// The maximum of a row-major `width`-wide image over `(2r + 1)²` squares, in place (rows, then columns).
-fn square_max(image: &mut [f32], width: usize, radius: usize) {
-    if width == 0 || image.is_empty() {
-        return;
-    }
-    let height = image.len() / width;
-    image.par_chunks_mut(width).for_each(|row| {
-        let src = row.to_vec();
-        running_max(&src, radius, row);
-    });
-    // Columns in strips of 64, transposed into a contiguous buffer each.
-    const STRIP: usize = 64;
-    let columns: Vec<(usize, Vec<f32>)> = (0..width.div_ceil(STRIP))
-        .into_par_iter()
-        .map(|b| {
-            let x0 = b * STRIP;
-            let w = STRIP.min(width - x0);
-            let mut out = vec![0.0; w * height];
-            let mut col = vec![0.0; height];
-            let mut res = vec![0.0; height];
-            for dx in 0..w {
-                for (y, v) in col.iter_mut().enumerate() {
-                    *v = image[y * width + x0 + dx];
-                }
-                running_max(&col, radius, &mut res);
-                out[dx * height..(dx + 1) * height].copy_from_slice(&res);
-            }
-            (x0, out)
-        })
-        .collect();
-    for (x0, out) in columns {
-        let w = out.len() / height.max(1);
-        for dx in 0..w {
-            for y in 0..height {
-                image[y * width + x0 + dx] = out[dx * height + y];
-            }
-        }
-    }
-}
-
 /// Blurred seed confidence at or above which a sample near a seed has its full confidence.
 const SPREAD_FULL: f32 = 0.1;
 /// Blurred seed confidence below which the spread gives nothing: one isolated seed (noise over the
@@ -350,65 +270,6 @@ fn spread_confidence(view: &ViewSamples, seeds: Vec<f32>, sigma: f64) -> Vec<f32
         .collect()
 }
 
-/// The mean of `values` over the 3 × 3 blocks of side `block` pixels around each sample (the sample's own
-/// block and its eight neighbours), and how many samples that mean is over.
-///
-/// Block sums instead of a Gaussian blur: the blur's cost grows with its width, and at 6000 × 4000 a
-/// region is a hundred pixels across; the sums cost one pass over the samples whatever the block.
-pub fn block_means(view: &ViewSamples, values: &[f32], block: usize) -> Vec<(f32, u32)> {
-    let width = view.width as usize;
-    let block = block.max(1);
-    let gw = width.div_ceil(block).max(1);
-    let gh = (view.height as usize).div_ceil(block).max(1);
-    let mut sum = vec![0.0f64; gw * gh];
-    let mut count = vec![0u32; gw * gh];
-    let cell = |p: u32| {
-        let p = p as usize;
-        (p / width / block) * gw + (p % width) / block
-    };
-    for (&p, &v) in view.pixel.iter().zip(values) {
-        let c = cell(p);
-        sum[c] += f64::from(v);
-        count[c] += 1;
-    }
-    // The 3 × 3 neighbourhood of each block.
-    let mut near = vec![(0.0f32, 0u32); gw * gh];
-    for by in 0..gh {
-        for bx in 0..gw {
-            let (mut s, mut n) = (0.0f64, 0u32);
-            for y in by.saturating_sub(1)..(by + 2).min(gh) {
-                for x in bx.saturating_sub(1)..(bx + 2).min(gw) {
-                    s += sum[y * gw + x];
-                    n += count[y * gw + x];
-                }
-            }
-            near[by * gw + bx] = (
-                if n > 0 {
-                    (s / f64::from(n)) as f32
-                } else {
-                    0.0
-                },
-                n,
-            );
-        }
-    }
-    view.pixel.par_iter().map(|&p| near[cell(p)]).collect()
-}
-
-/// The samples' bounding box `(x0, y0, x1, y1)`, exclusive ends; `None` without samples.
-fn sample_box(view: &ViewSamples) -> Option<(usize, usize, usize, usize)> {
-    let width = view.width as usize;
-    let first = *view.pixel.first()? as usize;
-    let last = *view.pixel.last()? as usize;
-    let (mut x0, mut x1) = (usize::MAX, 0);
-    for &p in &view.pixel {
-        let x = p as usize % width;
-        x0 = x0.min(x);
-        x1 = x1.max(x + 1);
-    }
-    Some((x0, first / width, x1, last / width + 1))
-}
-
 /// The evidence of every sample of `view` for the cross-view specular, given the solve's `diffuse` per
 /// vertex and the unit light colour `chroma` (module doc).
 pub fn evidence_from_view(
@@ -417,6 +278,7 @@ pub fn evidence_from_view(
     chroma: [f64; 3],
     settings: &EvidenceSettings,
 ) -> ViewEvidence {
+    let started = std::time::Instant::now();
     let gains = view_gains(view, diffuse);
     let n = view.len();
     let c = chroma.map(|x| x as f32);
@@ -451,39 +313,30 @@ pub fn evidence_from_view(
     let noise = (settings.noise_z as f32 * sigma).max(MIN_NOISE);
     // The brightest gained diffuse near each sample: a running maximum over the samples' bounding box.
     let radius = settings.radius_for(view.width, view.height);
-    let width = view.width as usize;
-    let mut excess = vec![0.0f32; n];
-    if let Some((x0, y0, x1, y1)) = sample_box(view) {
-        let bw = x1 - x0;
-        let mut map = vec![f32::NEG_INFINITY; bw * (y1 - y0)];
-        let local = |p: u32| {
-            let p = p as usize;
-            (p / width - y0) * bw + (p % width - x0)
-        };
-        for (&p, dg) in view.pixel.iter().zip(&gained) {
-            map[local(p)] = dot(*dg);
-        }
-        square_max(&mut map, bw, radius);
-        let kappa = settings.off_line as f32;
-        excess
-            .par_iter_mut()
-            .enumerate()
-            .with_min_len(4096)
-            .for_each(|(s, e)| {
-                let (along, off) = parts(s);
-                let brightest = map[local(view.pixel[s])];
-                let i_along = dot(view.rgb(s));
-                // The pixel's own diffuse is in the window: the excess is at most the residual along C.
-                let a = (i_along - brightest).min(along);
-                *e = a - kappa * off;
-            });
-    }
+    let along_diffuse: Vec<f32> = gained.par_iter().map(|&dg| dot(dg)).collect();
+    let brightest = square_max_over_samples(view, &along_diffuse, radius);
+    drop(along_diffuse);
+    let kappa = settings.off_line as f32;
+    let mut excess: Vec<f32> = brightest
+        .into_par_iter()
+        .enumerate()
+        .with_min_len(4096)
+        .map(|(s, brightest)| {
+            let (along, off) = parts(s);
+            let i_along = dot(view.rgb(s));
+            // The pixel's own diffuse is in the window: the excess is at most the residual along C.
+            let a = (i_along - brightest).min(along);
+            a - kappa * off
+        })
+        .collect();
+    let excess_s = started.elapsed().as_secs_f64();
     let seeds: Vec<f32> = excess
         .par_iter()
         .map(|&e| confidence_of(e, noise))
         .collect();
     let mut confidence =
         spread_confidence(view, seeds, settings.spread_px(view.width, view.height));
+    let spread_s = started.elapsed().as_secs_f64() - excess_s;
     // The regional evidence: where the blocks around a sample hold a mean excess over a third of the
     // threshold (and are at least half full), the sample's excess and confidence are at least theirs.
     if let Some(block) = settings.region_block(view.width, view.height) {
@@ -504,6 +357,12 @@ pub fn evidence_from_view(
                 }
             });
     }
+    tracing::trace!(
+        excess_s,
+        spread_s,
+        region_s = started.elapsed().as_secs_f64() - excess_s - spread_s,
+        "evidence's steps"
+    );
     ViewEvidence {
         gains,
         noise,
@@ -578,7 +437,6 @@ pub fn saturated_excess(i: [f32; 3], d: [f64; 3], chroma: [f64; 3], saturation: 
 #[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
 mod tests {
     use super::*;
-    use proptest::prelude::*;
 
     #[test]
     fn the_trust_shortcuts_agree_with_the_angle() {
@@ -594,37 +452,6 @@ mod tests {
                 (d.iter().zip(&white).map(|(a, b)| a * b).sum::<f64>() / norm).clamp(-1.0, 1.0);
             let exact = ((cos.acos().to_degrees() - 3.0) / 7.0).clamp(0.0, 1.0) as f32;
             assert!((chroma_trust(d, white) - exact).abs() < 1e-6, "{d:?}");
-        }
-    }
-
-    proptest! {
-        #[test]
-        fn running_max_is_the_window_maximum(
-            values in proptest::collection::vec(-10.0f32..10.0, 1..80),
-            radius in 0usize..9,
-        ) {
-            let mut out = vec![0.0; values.len()];
-            running_max(&values, radius, &mut out);
-            for i in 0..values.len() {
-                let lo = i.saturating_sub(radius);
-                let hi = (i + radius).min(values.len() - 1);
-                let want = values[lo..=hi].iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                prop_assert_eq!(out[i], want);
-            }
-        }
-    }
-
-    #[test]
-    fn square_max_spreads_a_peak_over_its_square() {
-        let (w, h) = (9, 7);
-        let mut img = vec![0.0f32; w * h];
-        img[3 * w + 4] = 1.0;
-        square_max(&mut img, w, 2);
-        for y in 0..h {
-            for x in 0..w {
-                let inside = (2..=6).contains(&x) && (1..=5).contains(&y);
-                assert_eq!(img[y * w + x], f32::from(u8::from(inside)), "({x}, {y})");
-            }
         }
     }
 
@@ -734,29 +561,6 @@ mod tests {
         let gated = evidence_from_view(&view, &diffuse, WHITE, &settings).gated(&cross);
         let mean = gated.iter().sum::<f32>() / view.len() as f32;
         assert!(mean < 0.01, "mean removed {mean}");
-    }
-
-    #[test]
-    fn block_means_average_the_three_by_three_blocks_around_a_sample() {
-        let problem = problem_with_random_images(7, 3, 1, 96);
-        let view = &problem.views[0];
-        // A value equal to the sample's column: the neighbourhood's mean is its middle block's centre column.
-        let values: Vec<f32> = view.pixel.iter().map(|&p| (p % 96) as f32).collect();
-        let means = block_means(view, &values, 4);
-        for (s, &(mean, n)) in means.iter().enumerate() {
-            let (x, y) = ((view.pixel[s] % 96) as usize, (view.pixel[s] / 96) as usize);
-            // Only where the 3 × 3 blocks are wholly inside the image and covered.
-            let (bx, by) = (x / 4, y / 4);
-            if n == 144 && bx >= 1 && by >= 1 && bx <= 22 && by <= 22 {
-                let centre = (4 * bx) as f32 + 1.5;
-                assert!(
-                    (mean - centre).abs() < 1e-3,
-                    "{mean} against {centre} at ({x}, {y})"
-                );
-            }
-            assert!(n >= 1 && n <= 144);
-        }
-        assert!(means.iter().any(|&(_, n)| n == 144));
     }
 
     #[test]

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 
 use super::evidence::{chroma_trust, evidence_from_view, EvidenceSettings, ViewEvidence};
 use super::ratio::{ratio_capped_by_cross, ratio_specular_from_image};
-use crate::robust::blurred_over_samples;
+use crate::sample_image::blurred_over_samples;
 use crate::samples::{ViewImage, ViewSamples};
 
 /// One view's removed specular: the cross-view `g`, gated by the evidence where it runs, fused with the
@@ -26,6 +26,7 @@ pub fn view_specular(
     ratio_weight: f64,
     evidence: &EvidenceSettings,
 ) -> (Vec<f32>, Option<ViewEvidence>) {
+    let started = std::time::Instant::now();
     let found = evidence
         .enabled
         .then(|| evidence_from_view(view, diffuse, chroma, evidence));
@@ -34,6 +35,7 @@ pub fn view_specular(
     if ratio_weight <= 0.0 {
         return (cross.to_vec(), found);
     }
+    let evidence_s = started.elapsed().as_secs_f64();
     let ratio = match ratio_specular_from_image(view, image, chroma) {
         Ok(ratio) => ratio,
         Err(e) => {
@@ -41,6 +43,7 @@ pub fn view_specular(
             return (cross.to_vec(), found);
         }
     };
+    let ratio_s = started.elapsed().as_secs_f64() - evidence_s;
     let trust: Option<Vec<f32>> = found.as_ref().map(|e| {
         e.diffuse
             .par_iter()
@@ -49,6 +52,12 @@ pub fn view_specular(
             .collect()
     });
     let g = fused_specular(view, cross, &ratio, ratio_weight, trust.as_deref());
+    tracing::trace!(
+        evidence_s,
+        ratio_s,
+        fused_s = started.elapsed().as_secs_f64() - evidence_s - ratio_s,
+        "view's specular"
+    );
     (g, found)
 }
 
