@@ -1230,27 +1230,39 @@ fn common_sheen(
         .collect();
     // A small capture's images stay held for the outputs; a large one's go after the fit reads each.
     let release = input_pixels(input) > settings.release_between_samplings;
-    let chosen = fit_views(&pixels, FIT_PIXELS);
-    for &j in &chosen {
-        let (view, view_in, g) = (&fine.views[j], &input.views[j], &result.g[j]);
-        let Some(rays) = view_rays(view_in) else {
-            continue;
+    let chosen: Vec<(usize, ViewRays)> = fit_views(&pixels, FIT_PIXELS)
+        .into_iter()
+        .filter_map(|j| view_rays(&input.views[j]).map(|rays| (j, rays)))
+        .collect();
+    // Each fit view's image is read while the one before it is separated (as the outputs read ahead).
+    let mut ahead: Option<Result<HeldImage<'_>, SolverError>> = None;
+    for (i, (j, rays)) in chosen.iter().enumerate() {
+        let (view, view_in, g) = (&fine.views[*j], &input.views[*j], &result.g[*j]);
+        let image = match ahead.take() {
+            Some(image) => image?,
+            None => held_image(*j, view_in)?,
         };
-        let image = held_image(j, view_in)?;
-        let (fused, _) = view_specular(
-            view,
-            image.view(),
-            &result.diffuse,
-            g,
-            chroma,
-            settings.robust.ratio_weight,
-            &settings.evidence,
+        let next = chosen.get(i + 1).map(|&(k, _)| (k, &input.views[k]));
+        let ((fused, _), next) = rayon::join(
+            || {
+                view_specular(
+                    view,
+                    image.view(),
+                    &result.diffuse,
+                    g,
+                    chroma,
+                    settings.robust.ratio_weight,
+                    &settings.evidence,
+                )
+            },
+            || next.map(|(k, v)| held_image(k, v)),
         );
+        ahead = next;
         drop(image);
         if release {
             view_in.image.release();
         }
-        fit.add_view(&geometry, view, &rays, &fused);
+        fit.add_view(&geometry, view, rays, &fused);
     }
     let model = fit.model();
     tracing::debug!(
