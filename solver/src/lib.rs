@@ -43,7 +43,7 @@ pub mod sample_image;
 pub mod samples;
 /// Real spherical harmonics of order 2: lighting radiance, Lambertian shading, sphere directions.
 pub mod sh;
-/// The specular cues of the robust variant (evidence, intensity ratio) and their fusion.
+/// The specular cues of the robust variant (evidence, intensity ratio, common sheen) and their fusion.
 pub mod specular;
 /// Midpoint subdivision of the mesh to about one vertex per pixel.
 pub mod subdivide;

@@ -257,7 +257,10 @@ const SPREAD_FLOOR: f32 = 0.05;
 
 /// The seeds' confidence spread to the samples within a few `sigma` pixels of them: a lobe's tails hold
 /// less than the threshold but lie beside its core, where isolated noise has no neighbours.
-/// `max(seed, clamp((blur(seed) − SPREAD_FLOOR) / (SPREAD_FULL − SPREAD_FLOOR), 0, 1))`.
+/// `max(seed, clamp((blur(seed) − SPREAD_FLOOR) / (SPREAD_FULL − SPREAD_FLOOR), 0, 1))`. The blur is exact
+/// below σ = 6 px (by default, images under 2000 px on their larger side) and on a coarser grid from there
+/// on, within a hundredth
+/// ([`crate::sample_image`]): at 6000 × 4000 its σ of 18 px had cost 109 taps a pixel and a pass.
 fn spread_confidence(view: &ViewSamples, seeds: Vec<f32>, sigma: f64) -> Vec<f32> {
     if sigma <= 0.0 {
         return seeds;
