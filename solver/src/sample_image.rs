@@ -505,7 +505,7 @@ fn doubled(a: &mut Vec<f32>, b: &mut Vec<f32>, unit: usize, k: usize) -> usize {
 
 /// The running maximum of `src` over windows of `2 radius + 1` (clipped at the ends), into `dst`.
 ///
-/// By doubling ([`doubled`]): the row padded with −∞ by `radius` on each side, a window of `k` values is the
+/// By doubling: the row padded with −∞ by `radius` on each side, a window of `k` values is the
 /// maximum of two overlapping runs of the largest power of two `p ≤ k`, so a value costs `⌊log₂ k⌋ + 1`
 /// comparisons on contiguous runs (a van Herk running maximum compares three a value, but walked each image
 /// column alone: at 6000 × 4000 it had been a fifth of the evidence test's time).

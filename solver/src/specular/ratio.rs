@@ -13,7 +13,7 @@
 //! `g = (1 − w) g_cross + w min(g_ratio, k g_cross + b)`, with the ratio cue capped at `k = 3` times the
 //! cross-view cue plus `b = 0.05` and a weight `w = 0.8` by default.
 //!
-//! Why the cap: where the surface's own colour varies (texture, or the random colours of `pipeline.rs`'s
+//! Why the cap: where the surface's own colour varies (texture, or the random colours of `pipeline/mod.rs`'s
 //! test scene) the ratio method calls part of the texture specular, far above anything the views disagree
 //! on; a highlight the cross-view cue sees at `c` is rarely more than a few times `c` once the sheen every
 //! view shares is added. Capped, the ratio cue can be trusted more: without the cap the measured optimum
