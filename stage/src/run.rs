@@ -450,11 +450,12 @@ fn separate_multiview(
     };
     // At full resolution a view's outputs take seconds to make and write: the bar counts them.
     let count = views.len();
+    let mut written = 0;
     let on_view = &mut |j: usize, chroma, view| {
         let flow = on_view(j, chroma, view);
+        written += 1;
         bar.set_message(format!(
-            "output images: {}/{count} views written ({})",
-            j + 1,
+            "output images: {written}/{count} views written ({})",
             rec.images[views[j].image_index].name
         ));
         flow

@@ -492,11 +492,15 @@ pub fn separate_with_progress(
     settings: &Settings,
     on_iteration: &mut (dyn FnMut(ReflectionModel, usize, &EnergyTerms) + Send),
 ) -> Result<Separation, SolverError> {
-    let mut views = Vec::with_capacity(input.views.len());
-    let sep = separate_into(input, settings, on_iteration, &mut |_, _, view| {
-        views.push(view);
+    // Placed by index: the views whose cues the common sheen's fit kept are handed over first.
+    let mut made: Vec<Option<ViewSeparation>> = (0..input.views.len()).map(|_| None).collect();
+    let sep = separate_into(input, settings, on_iteration, &mut |j, _, view| {
+        if let Some(slot) = made.get_mut(j) {
+            *slot = Some(view);
+        }
         ControlFlow::Continue(())
     })?;
+    let views = made.into_iter().flatten().collect();
     Ok(Separation {
         light: sep.light,
         chroma: sep.chroma,
@@ -509,9 +513,11 @@ pub fn separate_with_progress(
 }
 
 /// Runs the separation as [`separate_with_progress`] does, but hands every view's images to `on_view` as soon
-/// as they are made, in the input's order, and keeps only their counts: a caller that writes and drops each
-/// view holds one view's output images at a time instead of all of them. When `on_view` breaks, no further
-/// view is made and the result lists the views handed over so far.
+/// as they are made, with the view's index, and keeps only their counts: a caller that writes and drops each
+/// view holds one view's output images at a time instead of all of them. The views come in the input's
+/// order, except that those whose cues the common sheen's fit kept come first (the last fit view at least:
+/// its image is still held). When `on_view` breaks, no further view is made and the result lists the views
+/// handed over so far, in the input's order.
 pub fn separate_into(
     input: &SceneInput<'_>,
     settings: &Settings,
@@ -995,7 +1001,7 @@ mod tests {
         }
         // With the common sheen, each image (let go by the runs above) is read for the sampling and for the
         // fit, which keeps it for the outputs of a capture this small (a large one's are let go and read a
-        // third time): the separation is the one of the images held throughout.
+        // third time, but for the last fit view's): the separation is the one of the images held throughout.
         let sheen = Settings {
             sheen: true,
             ..settings
@@ -1013,8 +1019,9 @@ mod tests {
             },
         )
         .unwrap();
-        // Let go after stage 1's samples, after the fit and after the outputs.
-        assert_eq!(reads.load(Ordering::SeqCst) - before, 3 * slots.len());
+        // Let go after stage 1's samples, after the fit and after the outputs; but the last fit view's image
+        // is held from the fit to its outputs, made first.
+        assert_eq!(reads.load(Ordering::SeqCst) - before, 3 * slots.len() - 1);
         assert!(slots.iter().all(|s| !s.is_held()));
         for (a, b) in large_sheen.views.iter().zip(&held.views) {
             assert_eq!(a.specular, b.specular);
@@ -1287,6 +1294,8 @@ mod tests {
                 ControlFlow::Continue(())
             })
             .unwrap();
+            // Each view once (the common sheen's kept views may come first).
+            seen.sort_unstable();
             assert_eq!(seen, (0..whole.views.len()).collect::<Vec<_>>());
             assert_eq!(counted.chroma, whole.chroma);
             assert_eq!(counted.albedo, whole.albedo);

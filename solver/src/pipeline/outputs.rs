@@ -40,44 +40,61 @@ pub(super) fn separation_from_robust(
         .collect();
     let weight = settings.robust.ratio_weight;
     let started = std::time::Instant::now();
-    let sheen = match sheen {
+    let (sheen, carried) = match sheen {
         Some(geometry) => common_sheen(input, settings, &fine, &result, chroma, geometry)?,
-        None => None,
+        None => (None, Vec::new()),
     };
-    let mut shares = CueShares::default();
     // Each view's samples and g are dropped once its images are made: at full resolution the fine problem
     // is gigabytes, and the outputs grow while it shrinks.
-    let fine_views = std::mem::take(&mut fine.views);
-    let mut views = Vec::with_capacity(fine_views.len());
+    let mut fine_views: Vec<Option<(ViewSamples, Vec<f32>)>> = std::mem::take(&mut fine.views)
+        .into_iter()
+        .zip(std::mem::take(&mut result.g))
+        .map(Some)
+        .collect();
+    let n = fine_views.len().min(input.views.len());
+    // The views whose cues the sheen's fit kept go first, in the fit's order; then the others in order.
+    let mut kept: Vec<Option<(Vec<f32>, Option<ViewEvidence>)>> = (0..n).map(|_| None).collect();
+    let mut order = Vec::with_capacity(n);
+    for c in carried {
+        if c.view < n {
+            order.push(c.view);
+            kept[c.view] = Some((c.fused, c.evidence));
+        }
+    }
+    order.extend((0..n).filter(|&j| kept[j].is_none()));
+    let mut counts: Vec<Option<ViewCounts>> = (0..n).map(|_| None).collect();
+    let mut view_shares = vec![CueShares::default(); n];
     // The next view's image, read (decoded on one thread, where its slot was let go) while this one's
     // outputs are made on the others. Once the intensity-ratio cue held no image-sized buffers, a second
     // image fits beside the first view's outputs (at 12 × 6000×4000 it had been the run's peak of memory).
     let mut ahead: Option<Result<HeldImage<'_>, SolverError>> = None;
-    for (j, ((view, view_in), g)) in fine_views
-        .into_iter()
-        .zip(&input.views)
-        .zip(std::mem::take(&mut result.g))
-        .enumerate()
-    {
+    for (at, &j) in order.iter().enumerate() {
+        let Some((view, g)) = fine_views[j].take() else {
+            continue;
+        };
+        let view_in = &input.views[j];
         let t_view = std::time::Instant::now();
         let image = match ahead.take() {
             Some(image) => image?,
             None => held_image(j, view_in)?,
         };
         let read_s = t_view.elapsed().as_secs_f64();
-        let next = input.views.get(j + 1);
-        let ((made, ratio_s, view_shares), next) = rayon::join(
+        let next = order.get(at + 1).map(|&k| (k, &input.views[k]));
+        let kept = kept[j].take();
+        let ((made, ratio_s, shares), next) = rayon::join(
             || {
                 let cross = g;
-                let (mut g, evidence) = view_specular(
-                    &view,
-                    image.view(),
-                    &result.diffuse,
-                    &cross,
-                    chroma,
-                    weight,
-                    &settings.evidence,
-                );
+                let (mut g, evidence) = kept.unwrap_or_else(|| {
+                    view_specular(
+                        &view,
+                        image.view(),
+                        &result.diffuse,
+                        &cross,
+                        chroma,
+                        weight,
+                        &settings.evidence,
+                    )
+                });
                 let cross_sum = match &evidence {
                     Some(e) => e.gated_sum(&cross),
                     None => positive_sum(&cross),
@@ -89,7 +106,7 @@ pub(super) fn separation_from_robust(
                     }
                     _ => 0.0,
                 };
-                let view_shares = CueShares {
+                let shares = CueShares {
                     cross: cross_sum,
                     ratio: fused_sum - cross_sum,
                     sheen: added,
@@ -111,14 +128,14 @@ pub(super) fn separation_from_robust(
                     &g,
                     evidence.as_ref().map(|e| (e, settings.saturation)),
                 );
-                (made, ratio_s, view_shares)
+                (made, ratio_s, shares)
             },
-            || next.map(|v| held_image(j + 1, v)),
+            || next.map(|(k, v)| held_image(k, v)),
         );
         ahead = next;
-        shares.add(view_shares);
+        view_shares[j] = shares;
         let made_s = t_view.elapsed().as_secs_f64();
-        views.push(made.counts());
+        counts[j] = Some(made.counts());
         let done = on_view(j, chroma, made).is_break();
         tracing::debug!(
             view = view_in.name,
@@ -134,12 +151,18 @@ pub(super) fn separation_from_robust(
         if done {
             // The view read ahead is not wanted.
             drop(ahead.take());
-            if let Some(v) = input.views.get(j + 1) {
-                v.image.release();
+            if let Some(&k) = order.get(at + 1) {
+                input.views[k].image.release();
             }
             break;
         }
     }
+    // Summed in the views' order, whatever order they were made in.
+    let mut shares = CueShares::default();
+    for s in view_shares {
+        shares.add(s);
+    }
+    let views: Vec<ViewCounts> = counts.into_iter().flatten().collect();
     tracing::debug!(
         seconds = started.elapsed().as_secs_f64(),
         "robust outputs made"
@@ -214,7 +237,7 @@ pub(super) fn common_sheen(
     result: &RobustResult,
     chroma: [f64; 3],
     geometry: SheenGeometry,
-) -> Result<Option<(SheenGeometry, SheenModel)>, SolverError> {
+) -> Result<(Option<(SheenGeometry, SheenModel)>, Vec<CarriedView>), SolverError> {
     let started = std::time::Instant::now();
     let mut sums = [0.0; 4];
     for ((view, view_in), g) in fine.views.iter().zip(&input.views).zip(&result.g) {
@@ -224,7 +247,7 @@ pub(super) fn common_sheen(
         }
     }
     let Some(light) = light_from_sums(sums) else {
-        return Ok(None);
+        return Ok((None, Vec::new()));
     };
     tracing::debug!(light = ?light.0, concentration = light.1, "common sheen's light");
     let mut fit = SheenFit::new(&geometry, light);
@@ -241,6 +264,8 @@ pub(super) fn common_sheen(
         .collect();
     // Each fit view's image is read while the one before it is separated (as the outputs read ahead).
     let mut ahead: Option<Result<HeldImage<'_>, SolverError>> = None;
+    let mut carried = Vec::new();
+    let mut carried_samples = 0;
     for (i, (j, rays)) in chosen.iter().enumerate() {
         let (view, view_in, g) = (&fine.views[*j], &input.views[*j], &result.g[*j]);
         let image = match ahead.take() {
@@ -248,7 +273,7 @@ pub(super) fn common_sheen(
             None => held_image(*j, view_in)?,
         };
         let next = chosen.get(i + 1).map(|&(k, _)| (k, &input.views[k]));
-        let ((fused, _), next) = rayon::join(
+        let ((fused, evidence), next) = rayon::join(
             || {
                 view_specular(
                     view,
@@ -264,19 +289,45 @@ pub(super) fn common_sheen(
         );
         ahead = next;
         drop(image);
-        if release {
+        fit.add_view(&geometry, view, rays, &fused);
+        // The last fit view is the outputs' first, so its cues are kept (and its image held) whatever the
+        // capture's size: they take the place of the first view's, made next. The others are kept while they
+        // are few samples (a small capture's images stay held anyway).
+        let last = i + 1 == chosen.len();
+        if last || (!release && carried_samples + view.len() <= CARRY_SAMPLES) {
+            carried_samples += view.len();
+            carried.push(CarriedView {
+                view: *j,
+                fused,
+                evidence,
+            });
+        } else if release {
             view_in.image.release();
         }
-        fit.add_view(&geometry, view, rays, &fused);
     }
     let model = fit.model();
     tracing::debug!(
         seconds = started.elapsed().as_secs_f64(),
         views = chosen.len(),
         regions = model.strength.iter().filter(|&&k| k > 0.0).count(),
+        carried = carried.len(),
         "common sheen fitted"
     );
-    Ok(Some((geometry, model)))
+    Ok((Some((geometry, model)), carried))
+}
+
+/// Most samples of the fit views, besides the last, whose cues the fit keeps for the outputs (24 bytes a
+/// sample: about 100 MB).
+const CARRY_SAMPLES: usize = 4 << 20;
+
+/// A fit view's cues as the fit made them: the outputs' own call of [`view_specular`] would make the same.
+pub(super) struct CarriedView {
+    /// The view's index.
+    view: usize,
+    /// The fused specular, before the common sheen raises it.
+    fused: Vec<f32>,
+    /// The evidence found.
+    evidence: Option<ViewEvidence>,
 }
 
 /// The output images of every view.
