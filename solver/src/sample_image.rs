@@ -432,9 +432,13 @@ impl SampleBox {
             .for_each(|(r, row)| {
                 row.fill(background);
                 let start = (self.y0 as usize + r) * self.image_width as usize + self.x0 as usize;
-                let lo = pixels.partition_point(|&p| (p as usize) < start);
-                let hi = lo + pixels[lo..].partition_point(|&p| (p as usize) < start + self.width);
-                for (s, &p) in pixels.iter().enumerate().take(hi).skip(lo) {
+                let within = samples_within(pixels, start, start + self.width);
+                for (s, &p) in pixels
+                    .iter()
+                    .enumerate()
+                    .take(within.end)
+                    .skip(within.start)
+                {
                     row[p as usize - start] = value(s);
                 }
             });
@@ -459,6 +463,12 @@ impl SampleBox {
             );
         });
     }
+}
+
+/// The samples whose pixel index is in `start..end`, among the increasing `pixels` (two binary searches).
+fn samples_within(pixels: &[u32], start: usize, end: usize) -> std::ops::Range<usize> {
+    let lo = pixels.partition_point(|&p| (p as usize) < start);
+    lo..lo + pixels[lo..].partition_point(|&p| (p as usize) < end)
 }
 
 /// Calls `f(k, x, y)` for the `k`-th of the increasing pixel indices `pixels` of an image `width` wide,
@@ -633,9 +643,9 @@ fn blurred_over_samples_coarse(view: &ViewSamples, values: &[f32], sigma: f64) -
             if y_lo >= y_hi {
                 return;
             }
-            let lo = pixels.partition_point(|&p| (p as usize) < y_lo * image_width);
-            let hi = lo + pixels[lo..].partition_point(|&p| (p as usize) < y_hi * image_width);
-            walk_rows(&pixels[lo..hi], crop.image_width, |k, x, y| {
+            let within = samples_within(pixels, y_lo * image_width, y_hi * image_width);
+            let lo = within.start;
+            walk_rows(&pixels[within], crop.image_width, |k, x, y| {
                 let dy = ((y - crop.y0) as usize).abs_diff(j * f) as f32;
                 let wy = 1.0 - dy / fs;
                 let (i, tx) = at((x - crop.x0) as usize);
@@ -690,9 +700,9 @@ pub fn block_means(view: &ViewSamples, values: &[f32], block: usize) -> Vec<(f32
         .for_each(|(by, (sum, count))| {
             let first = by * block * width as usize;
             let end = (by + 1) * block * width as usize;
-            let lo = pixels.partition_point(|&p| (p as usize) < first);
-            let hi = lo + pixels[lo..].partition_point(|&p| (p as usize) < end);
-            walk_rows(&pixels[lo..hi], width, |k, x, _| {
+            let within = samples_within(pixels, first, end);
+            let lo = within.start;
+            walk_rows(&pixels[within], width, |k, x, _| {
                 let c = x as usize / block;
                 sum[c] += f64::from(values[lo + k]);
                 count[c] += 1;
