@@ -48,7 +48,7 @@ use crate::sh::{sh_basis, SH_COUNT};
 use crate::specular::evidence::{
     confidence_of, saturated_excess, EvidenceSettings, EvidenceSummary, ViewEvidence,
 };
-use crate::specular::fusion::view_specular;
+use crate::specular::fusion::{view_specular, ViewCues};
 use crate::specular::sheen::{
     fit_views, light_from_sums, light_sums, SheenFit, SheenGeometry, SheenModel, ViewRays,
     FIT_PIXELS, LIGHT_STRIDE, REGION_SHARE,

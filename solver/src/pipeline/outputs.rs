@@ -53,12 +53,12 @@ pub(super) fn separation_from_robust(
         .collect();
     let n = fine_views.len().min(input.views.len());
     // The views whose cues the sheen's fit kept go first, in the fit's order; then the others in order.
-    let mut kept: Vec<Option<(Vec<f32>, Option<ViewEvidence>)>> = (0..n).map(|_| None).collect();
+    let mut kept: Vec<Option<ViewCues>> = (0..n).map(|_| None).collect();
     let mut order = Vec::with_capacity(n);
     for c in carried {
         if c.view < n {
             order.push(c.view);
-            kept[c.view] = Some((c.fused, c.evidence));
+            kept[c.view] = Some(c.cues);
         }
     }
     order.extend((0..n).filter(|&j| kept[j].is_none()));
@@ -84,7 +84,11 @@ pub(super) fn separation_from_robust(
         let ((made, ratio_s, shares), next) = rayon::join(
             || {
                 let cross = g;
-                let (mut g, evidence) = kept.unwrap_or_else(|| {
+                let ViewCues {
+                    fused: mut g,
+                    ratio,
+                    evidence,
+                } = kept.unwrap_or_else(|| {
                     view_specular(
                         &view,
                         image.view(),
@@ -102,7 +106,7 @@ pub(super) fn separation_from_robust(
                 let fused_sum = positive_sum(&g);
                 let added = match (&sheen, view_rays(view_in)) {
                     (Some((geometry, model)), Some(rays)) => {
-                        model.raise(geometry, &view, &rays, &mut g)
+                        model.raise(geometry, &view, &rays, ratio.as_deref(), &mut g)
                     }
                     _ => 0.0,
                 };
@@ -273,7 +277,7 @@ pub(super) fn common_sheen(
             None => held_image(*j, view_in)?,
         };
         let next = chosen.get(i + 1).map(|&(k, _)| (k, &input.views[k]));
-        let ((fused, evidence), next) = rayon::join(
+        let (cues, next) = rayon::join(
             || {
                 view_specular(
                     view,
@@ -289,18 +293,14 @@ pub(super) fn common_sheen(
         );
         ahead = next;
         drop(image);
-        fit.add_view(&geometry, view, rays, &fused);
+        fit.add_view(&geometry, view, rays, &cues.fused);
         // The last fit view is the outputs' first, so its cues are kept (and its image held) whatever the
         // capture's size: they take the place of the first view's, made next. The others are kept while they
         // are few samples (a small capture's images stay held anyway).
         let last = i + 1 == chosen.len();
         if last || (!release && carried_samples + view.len() <= CARRY_SAMPLES) {
             carried_samples += view.len();
-            carried.push(CarriedView {
-                view: *j,
-                fused,
-                evidence,
-            });
+            carried.push(CarriedView { view: *j, cues });
         } else if release {
             view_in.image.release();
         }
@@ -316,18 +316,16 @@ pub(super) fn common_sheen(
     Ok((Some((geometry, model)), carried))
 }
 
-/// Most samples of the fit views, besides the last, whose cues the fit keeps for the outputs (24 bytes a
-/// sample: about 100 MB).
+/// Most samples of the fit views, besides the last, whose cues the fit keeps for the outputs (28 bytes a
+/// sample: about 120 MB).
 const CARRY_SAMPLES: usize = 4 << 20;
 
 /// A fit view's cues as the fit made them: the outputs' own call of [`view_specular`] would make the same.
 pub(super) struct CarriedView {
     /// The view's index.
     view: usize,
-    /// The fused specular, before the common sheen raises it.
-    fused: Vec<f32>,
-    /// The evidence found.
-    evidence: Option<ViewEvidence>,
+    /// The cues, before the common sheen raises the fused specular.
+    cues: ViewCues,
 }
 
 /// The output images of every view.

@@ -12,8 +12,21 @@ use super::ratio::{ratio_capped_by_cross, ratio_specular_from_image};
 use crate::sample_image::blurred_over_samples;
 use crate::samples::{ViewImage, ViewSamples};
 
+/// One view's cues of its specular, as [`view_specular`] makes them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewCues {
+    /// The removed specular before the common sheen: the gated cross-view cue fused with the ratio cue.
+    pub fused: Vec<f32>,
+    /// The intensity-ratio cue itself, uncapped and ungated, scaled by the trust of its sample's colour
+    /// ([`chroma_trust`]); `None` where it was not made. The common sheen lets it through up to its lobe's
+    /// prediction ([`super::sheen`]).
+    pub ratio: Option<Vec<f32>>,
+    /// The evidence found (`None` where it did not run).
+    pub evidence: Option<ViewEvidence>,
+}
+
 /// One view's removed specular: the cross-view `g`, gated by the evidence where it runs, fused with the
-/// intensity-ratio cue where `ratio_weight > 0`; with the evidence found (`None` where it did not run).
+/// intensity-ratio cue where `ratio_weight > 0`; with the ratio cue and the evidence found.
 ///
 /// The ratio cue is skipped, with a warning, where it cannot be made (the output then keeps the gated
 /// cross-view `g`).
@@ -25,22 +38,27 @@ pub fn view_specular(
     chroma: [f64; 3],
     ratio_weight: f64,
     evidence: &EvidenceSettings,
-) -> (Vec<f32>, Option<ViewEvidence>) {
+) -> ViewCues {
     let started = std::time::Instant::now();
     let found = evidence
         .enabled
         .then(|| evidence_from_view(view, diffuse, chroma, evidence));
     let gated = found.as_ref().map(|e| e.gated(cross));
     let cross = gated.as_deref().unwrap_or(cross);
+    let without_ratio = |found| ViewCues {
+        fused: cross.to_vec(),
+        ratio: None,
+        evidence: found,
+    };
     if ratio_weight <= 0.0 {
-        return (cross.to_vec(), found);
+        return without_ratio(found);
     }
     let evidence_s = started.elapsed().as_secs_f64();
     let ratio = match ratio_specular_from_image(view, image, chroma) {
         Ok(ratio) => ratio,
         Err(e) => {
             tracing::warn!(error = %e, "the intensity-ratio cue is skipped");
-            return (cross.to_vec(), found);
+            return without_ratio(found);
         }
     };
     let ratio_s = started.elapsed().as_secs_f64() - evidence_s;
@@ -52,13 +70,21 @@ pub fn view_specular(
             .collect()
     });
     let g = fused_specular(view, cross, &ratio, ratio_weight, trust.as_deref());
+    let mut ratio = ratio;
+    if let Some(t) = trust {
+        ratio.par_iter_mut().zip(t).for_each(|(r, t)| *r *= t);
+    }
     tracing::trace!(
         evidence_s,
         ratio_s,
         fused_s = started.elapsed().as_secs_f64() - evidence_s - ratio_s,
         "view's specular"
     );
-    (g, found)
+    ViewCues {
+        fused: g,
+        ratio: Some(ratio),
+        evidence: found,
+    }
 }
 
 /// Standard deviation (pixels) of the blur that spreads the cross-view support (`g_cross > 0`) around it:

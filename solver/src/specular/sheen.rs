@@ -11,7 +11,9 @@
 //! squares fit, through the origin, of the fused specular of the two other cues ([`super::fusion`]) by
 //! `p` over every sample of every view in the region. Where the cues see a highlight in the views near
 //! the mirror direction, the fitted lobe carries it into the views where the cross-view cue saw nothing
-//! because every view holds part of it. The removed specular is `max(g_fused, k_R p)`: the model only adds.
+//! because every view holds part of it. The removed specular is `max(g_fused, clamp(g_ratio, k_R p, `
+//! [`RATIO_REACH`]` k_R p))` with the view's intensity-ratio cue `g_ratio` ([`super::ratio`]), or
+//! `max(g_fused, k_R p)` without it: the model only adds.
 //!
 //! Why these choices (measured on the suite's `sheen`, `studio` and `matte` captures against their true
 //! specular, EVALUATION.md "The common sheen"):
@@ -49,6 +51,15 @@ pub const EXPLAINED: [f64; 2] = [0.1, 0.4];
 /// directions: 0 up to the first value, whole from the second. Highlights of a light gather about its
 /// direction (0.7-0.9 on the suite's glossy faces); what a matte capture leaks into the cue scatters (0.37).
 pub const CONCENTRATION: [f64; 2] = [0.45, 0.6];
+
+/// How far above the fitted lobe `k_R p` the intensity-ratio cue is let through where the model holds a
+/// sheen. The cues that the strength is fitted to hold only the part of a broad lobe near its peak, so
+/// `k_R` is low (a third to a fifth of the true strength on the suite's sheen captures); the ratio cue sees
+/// the sheen of every view but also texture and misregistered colour, so it is trusted only between the lobe
+/// and this many times it. On the suite 1.5, 2, 2.5, 3 and 4 gave the sheen family 53.7, 57.2, 58.9, 59.2
+/// and 57.4 % of its removable error removed, and moved the other families by under a point
+/// (EVALUATION.md, "The ratio cue under the lobe").
+pub const RATIO_REACH: f32 = 2.5;
 
 /// The fit reads the views' images once more than the outputs do: above this many pixels over all views it
 /// reads an evenly spaced subset of them within it ([`fit_views`]). The fit's sums are statistics: on the
@@ -389,13 +400,15 @@ pub struct SheenModel {
 }
 
 impl SheenModel {
-    /// Raises each sample's specular `g` to the model's `k_R p` where that is more; returns how much it
+    /// Raises each sample's specular `g` to the model's reach where that is more: `k_R p`, or with the
+    /// view's intensity-ratio cue `ratio`, that cue up to [`RATIO_REACH`] times `k_R p`. Returns how much it
     /// added, summed over the samples.
     pub fn raise(
         &self,
         geometry: &SheenGeometry,
         view: &ViewSamples,
         rays: &ViewRays,
+        ratio: Option<&[f32]>,
         g: &mut [f32],
     ) -> f64 {
         g.par_iter_mut()
@@ -409,6 +422,7 @@ impl SheenModel {
                 }
                 let r = reflection_at(geometry, view, rays, s, ids);
                 let m = (f64::from(k) * lobe(r, self.light)) as f32;
+                let m = ratio.map_or(m, |ratio| ratio[s].clamp(m, RATIO_REACH * m));
                 if m > *g {
                     let added = f64::from(m - g.max(0.0));
                     *g = m;
@@ -513,7 +527,7 @@ mod tests {
             model.strength
         );
         let mut g = seen.clone();
-        let added = model.raise(&geometry, view, &rays, &mut g);
+        let added = model.raise(&geometry, view, &rays, None, &mut g);
         assert!(added > 0.0);
         for ((&before, &after), &t) in seen.iter().zip(&g).zip(&truth) {
             // The model only adds, and where the cues saw nothing it now holds part of the lobe.
@@ -530,13 +544,66 @@ mod tests {
         let mut none = SheenFit::new(&geometry, (light, 1.0));
         none.add_view(&geometry, view, &rays, &vec![0.0; view.len()]);
         let mut g0 = vec![0.0; view.len()];
-        assert_eq!(none.model().raise(&geometry, view, &rays, &mut g0), 0.0);
+        assert_eq!(
+            none.model().raise(&geometry, view, &rays, None, &mut g0),
+            0.0
+        );
         assert!(g0.iter().all(|&x| x == 0.0));
         assert_eq!(light_from_sums([0.0; 4]), None);
         // Mirrored directions that scatter: no trust in the light, no sheen.
         let mut scattered = SheenFit::new(&geometry, (light, 0.3));
         scattered.add_view(&geometry, view, &rays, &seen);
         assert!(scattered.model().strength.iter().all(|&k| k == 0.0));
+    }
+
+    #[test]
+    fn the_ratio_cue_is_let_through_between_the_lobe_and_its_reach() {
+        let problem = problem_with_random_images(3, 2, 1, 48);
+        let geometry = SheenGeometry::from_mesh(&problem.positions, &problem.normals, 10.0);
+        let view = &problem.views[0];
+        let rays = rays_of(view);
+        let refl: Vec<[f64; 3]> = reflections(&geometry, view, &rays)
+            .map(|(r, _)| r)
+            .collect();
+        let light = unit(refl[view.len() / 2]);
+        let model = SheenModel {
+            light,
+            strength: vec![0.2],
+        };
+        let predicted: Vec<f32> = refl
+            .iter()
+            .map(|&r| (0.2 * lobe(r, light)) as f32)
+            .collect();
+        // A ratio cue of 0, of 1.5 times the lobe and of 10 times it, sample by sample in turn.
+        let ratio: Vec<f32> = predicted
+            .iter()
+            .enumerate()
+            .map(|(s, &m)| [0.0, 1.5 * m, 10.0 * m][s % 3])
+            .collect();
+        let mut with_ratio = vec![0.0; view.len()];
+        let added = model.raise(&geometry, view, &rays, Some(&ratio), &mut with_ratio);
+        let mut without = vec![0.0; view.len()];
+        model.raise(&geometry, view, &rays, None, &mut without);
+        for s in 0..view.len() {
+            let m = predicted[s];
+            let tol = 1e-6 * (1.0 + m);
+            assert!((without[s] - m).abs() <= tol, "{} against {m}", without[s]);
+            let expected = [m, 1.5 * m, RATIO_REACH * m][s % 3];
+            assert!(
+                (with_ratio[s] - expected).abs() <= tol,
+                "sample {s}: {} against {expected}",
+                with_ratio[s]
+            );
+        }
+        let sum: f64 = with_ratio.iter().map(|&g| f64::from(g)).sum();
+        assert!((added - sum).abs() <= 1e-6 * sum.max(1.0));
+        // What the cues already hold is kept where it is more than the model's reach.
+        let mut high = vec![1.0; view.len()];
+        assert_eq!(
+            model.raise(&geometry, view, &rays, Some(&ratio), &mut high),
+            0.0
+        );
+        assert!(high.iter().all(|&g| g == 1.0));
     }
 
     #[test]
