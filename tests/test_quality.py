@@ -10,8 +10,10 @@ is what takes the sheen every view shares. And it beats itself with the diffuse 
 
 The evidence test before removal (`--evidence on`, the default since issue 31) trades some of that removal for
 doing no harm on real photographs (EVALUATION.md, "After"): the issue-5 bars below are held by the cues as they are
-(`--evidence off`, the runs named "cues", "cross" and "coarse"), and the default is held to beating the input and
-the paper with at most 55 % of the input's RMSE (it is at 51 % here, the cues at 49 %).
+(`--evidence off`, the runs named "cues", "cross" and "coarse"). The common sheen (`solver/src/specular/sheen.rs`),
+which runs only behind the evidence test, gives that removal back: the default is held to beating the input, the
+paper and itself without the sheen, with at most 50 % of the input's RMSE (it is at 43 % here, the cues at 44 %,
+without the sheen 51 %).
 The last tests hold every bar, SSIM included, on captures with the sensor noise of images resized 2x down
 (`hlr synth --noise-scale 0.5`), as the paper's 800x400 crops of 24-Mpixel photographs were: on a fine mesh
 (4 covered pixels per vertex: at most 40% of the input's RMSE, the solver issue's bar) and on the Poisson-like
@@ -66,7 +68,8 @@ PAPER = {"paper1": ["--variant", "paper", "--model", "mirror"], "paper2": ["--va
 @pytest.fixture(scope="module")
 def results(hlr, ws):
     off = ["--evidence", "off"]
-    return scored_runs(hlr, ws, PAPER | {"robust": [], "cues": off, "cross": ["--ratio-weight", "0", *off],
+    return scored_runs(hlr, ws, PAPER | {"robust": [], "no-sheen": ["--common-sheen", "off"], "cues": off,
+                                         "cross": ["--ratio-weight", "0", *off],
                                          "coarse": ["--diffuse-resolution", "0", *off]})
 
 
@@ -80,12 +83,15 @@ def test_default_beats_the_paper_and_the_input(results):
     for other in ("paper1", "paper2"):
         assert r["rmse_x100"]["mean"] < results[other]["rmse_x100"]["mean"]
         assert r["ssim"]["mean"] > results[other]["ssim"]["mean"]
-    assert r["rmse_x100"]["mean"] <= 0.55 * results["input"]["rmse_x100"]["mean"]
+    assert r["rmse_x100"]["mean"] <= 0.5 * results["input"]["rmse_x100"]["mean"]
     assert r["rmse_x100"]["rsd"] < results["input"]["rmse_x100"]["rsd"]
     # The cues without the evidence test meet the issue's bar of half the input's RMSE.
     assert results["cues"]["rmse_x100"]["mean"] <= 0.5 * results["input"]["rmse_x100"]["mean"]
-    # The evidence test only takes removal away: the default removes less than the cues, never more.
-    assert r["rmse_x100"]["mean"] >= results["cues"]["rmse_x100"]["mean"] - 1e-9
+    # The evidence test only takes removal away: without the common sheen (which runs only behind it) the
+    # default removes less than the cues, never more; the common sheen gives it back and more.
+    no_sheen = results["no-sheen"]["rmse_x100"]["mean"]
+    assert no_sheen >= results["cues"]["rmse_x100"]["mean"] - 1e-9
+    assert r["rmse_x100"]["mean"] < no_sheen
 
 
 def test_the_ratio_cue_improves_on_the_cross_view_cue_alone(results):
