@@ -19,6 +19,7 @@ mod yang2010;
 
 pub use chroma::{estimate_illuminant_iic, WHITE};
 pub use shen2013::shen2013;
+pub(crate) use shen2013::MeanOver;
 pub use souza2018::souza2018;
 pub use yang2010::yang2010;
 
@@ -234,6 +235,7 @@ pub(crate) fn shen2013_grey_specular_under(
     image: crate::samples::ViewImage<'_>,
     illuminant: [f64; 3],
     at: &[u32],
+    over: shen2013::MeanOver,
 ) -> Result<(Vec<f32>, [f32; 3]), BaselineError> {
     let (width, height) = (image.width(), image.height());
     match image {
@@ -251,17 +253,18 @@ pub(crate) fn shen2013_grey_specular_under(
     let grey = match image {
         crate::samples::ViewImage::Stored(stored) => {
             if let Some((codes, table)) = stored.codes8() {
-                grey_from_codes::<u8, 256>(codes, table, scale, at)
+                grey_from_codes::<u8, 256>(codes, table, scale, at, over)
             } else if let Some((codes, table)) = stored.codes16() {
-                grey_from_codes::<u16, 65536>(codes, table, scale, at)
+                grey_from_codes::<u16, 65536>(codes, table, scale, at, over)
             } else {
-                shen2013::shen2013_grey_specular_at(pixels, |p| balance(stored.rgb(p)), at)
+                shen2013::shen2013_grey_specular_at(pixels, |p| balance(stored.rgb(p)), at, over)
             }
         }
         crate::samples::ViewImage::Linear(i) => shen2013::shen2013_grey_specular_at(
             pixels,
             |p| balance([i.data[3 * p], i.data[3 * p + 1], i.data[3 * p + 2]]),
             at,
+            over,
         ),
     };
     Ok((grey, scale))
@@ -276,6 +279,7 @@ fn grey_from_codes<T: Copy + Into<usize> + Sync, const N: usize>(
     table: &[f32],
     scale: [f32; 3],
     at: &[u32],
+    over: shen2013::MeanOver,
 ) -> Vec<f32> {
     let balanced: [Box<[f32; N]>; 3] = [0, 1, 2].map(|c| {
         let mut t = Box::new([0.0f32; N]);
@@ -296,6 +300,7 @@ fn grey_from_codes<T: Copy + Into<usize> + Sync, const N: usize>(
             ]
         },
         at,
+        over,
     )
 }
 
@@ -425,7 +430,8 @@ pub(crate) mod tests {
             (crate::samples::ViewImage::Stored(&stored), &decoded),
             (crate::samples::ViewImage::Stored(&stored16), &decoded16),
         ] {
-            let (grey, scale) = shen2013_grey_specular_under(view, illuminant, &every).unwrap();
+            let (grey, scale) =
+                shen2013_grey_specular_under(view, illuminant, &every, MeanOver::Every).unwrap();
             let (_, specular, _) = Baseline::Shen2013
                 .separate(floats, w as u32, h as u32, Some(illuminant))
                 .unwrap();
@@ -446,8 +452,10 @@ pub(crate) mod tests {
         }
         // At a subset of the pixels, the same values as at every pixel.
         let some: Vec<u32> = every.iter().copied().filter(|p| p % 7 == 3).collect();
-        let (all, _) = shen2013_grey_specular_under(lent.into(), illuminant, &every).unwrap();
-        let (part, _) = shen2013_grey_specular_under(lent.into(), illuminant, &some).unwrap();
+        let (all, _) =
+            shen2013_grey_specular_under(lent.into(), illuminant, &every, MeanOver::Every).unwrap();
+        let (part, _) =
+            shen2013_grey_specular_under(lent.into(), illuminant, &some, MeanOver::Every).unwrap();
         assert_eq!(part.len(), some.len());
         for (&p, v) in some.iter().zip(&part) {
             assert_eq!(v.to_bits(), all[p as usize].to_bits(), "pixel {p}");
@@ -458,7 +466,7 @@ pub(crate) mod tests {
             data: &image[..30],
         };
         assert!(matches!(
-            shen2013_grey_specular_under(short.into(), illuminant, &[0]),
+            shen2013_grey_specular_under(short.into(), illuminant, &[0], MeanOver::Every),
             Err(BaselineError::SizeMismatch {
                 expected: 48,
                 got: 30,

@@ -61,7 +61,7 @@ impl RatioInputs {
 
     /// Steps 1-3 on pixels already through [`super::clean`] (taken over: no copy).
     pub fn from_clean_pixels(pixels: Vec<[f32; 3]>) -> RatioInputs {
-        let mean_min = mean_minimum(pixels.len(), |i| pixels[i]);
+        let mean_min = mean_minimum(pixels.len(), |i| pixels[i], MeanOver::Every);
         let pseudo = pixels
             .par_iter()
             .map(|&p| pseudo_chromaticity(p, mean_min))
@@ -161,22 +161,40 @@ fn l1(a: [f32; 2], b: [f32; 2]) -> f32 {
     (a[0] - b[0]).abs() + (a[1] - b[1]).abs()
 }
 
-/// Step 1's `ū`: the mean over the `n` pixels `pixel(i)` of their minimum channel, summed in fixed chunks
-/// whose sums add in order (the same value whatever the thread count).
-fn mean_minimum(n: usize, pixel: impl Fn(usize) -> [f32; 3] + Sync) -> f32 {
-    let sums: Vec<f64> = (0..n.div_ceil(super::PIXEL_CHUNK))
+/// The pixels step 1's mean minimum `ū` is taken over.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum MeanOver {
+    /// Every pixel, as the method is published.
+    Every,
+    /// The pixels whose minimum channel is at most this share of their maximum: the light-coloured ones
+    /// (grey once balanced by the light) left out. A white or grey surface over much of the frame raises
+    /// `ū` above the minimum of a coloured surface's sheen, which step 2 then never separates.
+    Coloured(f32),
+}
+
+/// Step 1's `ū`: the mean over the `n` pixels `pixel(i)` (those `over` keeps) of their minimum channel,
+/// summed in fixed chunks whose sums add in order (the same value whatever the thread count).
+fn mean_minimum(n: usize, pixel: impl Fn(usize) -> [f32; 3] + Sync, over: MeanOver) -> f32 {
+    let sums: Vec<[f64; 2]> = (0..n.div_ceil(super::PIXEL_CHUNK))
         .into_par_iter()
         .map(|chunk| {
             let start = chunk * super::PIXEL_CHUNK;
             (start..(start + super::PIXEL_CHUNK).min(n))
                 .map(|i| {
                     let p = pixel(i);
-                    f64::from(p[0].min(p[1]).min(p[2]))
+                    let (min, max) = (p[0].min(p[1]).min(p[2]), p[0].max(p[1]).max(p[2]));
+                    match over {
+                        MeanOver::Coloured(share) if max > 0.0 && min > share * max => [0.0, 0.0],
+                        _ => [f64::from(min), 1.0],
+                    }
                 })
-                .sum::<f64>()
+                .fold([0.0, 0.0], |a, b| [a[0] + b[0], a[1] + b[1]])
         })
         .collect();
-    (sums.iter().sum::<f64>() / n.max(1) as f64) as f32
+    let [sum, count] = sums
+        .iter()
+        .fold([0.0, 0.0], |a, b| [a[0] + b[0], a[1] + b[1]]);
+    (sum / count.max(1.0)) as f32
 }
 
 /// Steps 2-3 for one cleaned pixel: `None` unless `I_min > ū`, else the minimum and maximum of the
@@ -217,8 +235,17 @@ pub(crate) struct RatioClusters {
 impl RatioClusters {
     /// Steps 1-5 on the `n` cleaned pixels `pixel(i)`.
     pub fn from_pixels(n: usize, pixel: impl Fn(usize) -> [f32; 3] + Sync) -> RatioClusters {
+        RatioClusters::from_pixels_over(n, pixel, MeanOver::Every)
+    }
+
+    /// Steps 1-5 with `ū` taken over the pixels `over` keeps.
+    pub fn from_pixels_over(
+        n: usize,
+        pixel: impl Fn(usize) -> [f32; 3] + Sync,
+        over: MeanOver,
+    ) -> RatioClusters {
         let t = std::time::Instant::now();
-        let mean_min = mean_minimum(n, &pixel);
+        let mean_min = mean_minimum(n, &pixel, over);
         let mean_s = t.elapsed().as_secs_f64();
         let pseudo = |i: usize| pseudo_chromaticity(pixel(i), mean_min);
         let mut seeds: Vec<([f32; 2], usize)> = Vec::new();
@@ -353,15 +380,16 @@ pub fn shen2013(image: ImageRef<'_>) -> Result<Separated, BaselineError> {
 }
 
 /// [`shen2013`]'s grey specular at the pixels `at` of the `n` white-balanced pixels `pixel(i)`, already
-/// through [`super::clean`] (clamped to `[0, I_min]`): the specular part it would return there is this
-/// value in every channel.
+/// through [`super::clean`] (clamped to `[0, I_min]`), with `ū` taken over the pixels `over` keeps: with
+/// [`MeanOver::Every`] the specular part [`shen2013`] would return there is this value in every channel.
 pub(crate) fn shen2013_grey_specular_at(
     n: usize,
     pixel: impl Fn(usize) -> [f32; 3] + Sync,
     at: &[u32],
+    over: MeanOver,
 ) -> Vec<f32> {
     let t = std::time::Instant::now();
-    let clusters = RatioClusters::from_pixels(n, &pixel);
+    let clusters = RatioClusters::from_pixels_over(n, &pixel, over);
     let clusters_s = t.elapsed().as_secs_f64();
     let grey = at
         .par_iter()
@@ -384,6 +412,43 @@ pub(crate) fn shen2013_grey_specular_at(
 #[allow(clippy::unwrap_used)] // tests may unwrap (project rule)
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_grey_surface_over_most_of_the_frame_does_not_hide_a_coloured_sheen() {
+        // Most of the frame a pale grey wall; the rest a skin-like patch in shadow, lit, and lit with a
+        // faint grey sheen of 0.05.
+        let (w, h) = (42, 10);
+        let pixels: Vec<[f32; 3]> = (0..w * h)
+            .map(|i| match i % w {
+                x if x < 30 => [0.6, 0.6, 0.6],
+                x if x < 33 => [0.25, 0.15, 0.1],
+                x if x < 39 => [0.5, 0.3, 0.2],
+                _ => [0.55, 0.35, 0.25],
+            })
+            .collect();
+        let over_every = mean_minimum(pixels.len(), |i| pixels[i], MeanOver::Every);
+        let coloured = mean_minimum(pixels.len(), |i| pixels[i], MeanOver::Coloured(0.85));
+        assert!(
+            (over_every - (30.0 * 0.6 + 3.0 * 0.1 + 6.0 * 0.2 + 3.0 * 0.25) / 42.0).abs() < 1e-5
+        );
+        assert!((coloured - 0.1875).abs() < 1e-5, "{coloured}");
+        let sheen_at = |over| {
+            let clusters = RatioClusters::from_pixels_over(pixels.len(), |i| pixels[i], over);
+            let i = 40;
+            grey_clamped(pixels[i], clusters.grey(i, pixels[i]))
+        };
+        // Every pixel's mean minimum is over the patch's minimum channel: nothing there is separated.
+        assert_eq!(sheen_at(MeanOver::Every), 0.0);
+        // Without the wall the sheen is found (the cluster's median ratio is the lit skin's).
+        let found = sheen_at(MeanOver::Coloured(0.85));
+        assert!((found - 0.05).abs() < 0.01, "{found}");
+        // A frame without grey pixels gets the same mean either way.
+        let skin: Vec<[f32; 3]> = pixels[30..w].to_vec();
+        assert_eq!(
+            mean_minimum(skin.len(), |i| skin[i], MeanOver::Every),
+            mean_minimum(skin.len(), |i| skin[i], MeanOver::Coloured(0.85))
+        );
+    }
 
     #[test]
     fn baseline_shen2013_clusters_two_saturations_apart() {

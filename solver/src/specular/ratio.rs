@@ -27,7 +27,7 @@
 
 use rayon::prelude::*;
 
-use crate::baseline::{shen2013_grey_specular_under, BaselineError};
+use crate::baseline::{shen2013_grey_specular_under, BaselineError, MeanOver};
 use crate::samples::{ViewImage, ViewSamples};
 
 /// The default weight of the ratio cue in the fused specular.
@@ -50,14 +50,28 @@ pub fn ratio_capped_by_cross(ratio: f32, cross: f32) -> f32 {
     ratio.min(RATIO_CAP_FACTOR * cross + RATIO_CAP_FLOOR)
 }
 
+/// The method's mean minimum `ū` (its step 1, which decides the pixels it separates) leaves out the pixels
+/// whose balanced minimum channel is over this share of their maximum: surfaces of the light's own colour.
+///
+/// Why: `ū` is a mean over the image, and a white collar, a grey backdrop or white paper over much of the
+/// frame raises it above the minimum channel of a face's sheen, which is then never separated. On the
+/// suite the matte-props family (the studio's heads among white and grey props) kept 48 % of its
+/// removable error removed against the studio's 73 %; leaving out the pixels over 0.9, 0.85 and 0.8 of
+/// their maximum gave 60.0, 62.9 and 62.8 %, the matte family's RMSE×100 0.810, 0.813 and 0.885 (0.809
+/// with every pixel), the other families within 0.3 points (EVALUATION.md, "The ratio cue's mean
+/// minimum").
+pub const RATIO_MEAN_GREY: f32 = 0.85;
+
 /// The intensity-ratio specular of every sample of `view`, along the unit `chroma`: Shen 2013 on the view's
-/// linear image balanced by `chroma`, its (light-coloured) specular projected on `chroma`.
+/// linear image balanced by `chroma`, its (light-coloured) specular projected on `chroma`, with the
+/// method's mean minimum taken over the pixels that are not of the light's colour ([`RATIO_MEAN_GREY`]).
 pub fn ratio_specular_from_image(
     view: &ViewSamples,
     image: ViewImage<'_>,
     chroma: [f64; 3],
 ) -> Result<Vec<f32>, BaselineError> {
-    let (grey, scale) = shen2013_grey_specular_under(image, chroma, &view.pixel)?;
+    let over = MeanOver::Coloured(RATIO_MEAN_GREY);
+    let (grey, scale) = shen2013_grey_specular_under(image, chroma, &view.pixel, over)?;
     Ok(grey
         .par_iter()
         .map(|&v| {
