@@ -517,14 +517,19 @@ fn view_round(
     ViewShare { loss, g_sum }
 }
 
-/// The light's chromaticity re-estimated from a separation: the normalised sum of the residuals `I − D` of
-/// the samples with the largest `fraction` of `g` (negative channels clamped to 0). `D` is the mean of the
-/// views that see no highlight, not their darkest one, so unlike [`chroma_from_cross_view`] the texture's
-/// noise does not bias the direction towards the surface's colour. `None` when no sample is specular.
+/// The light's chromaticity re-estimated from a separation: the normalised sum of the residuals
+/// `I − G_j ⊙ D` of the samples with the largest `fraction` of `g` (negative channels clamped to 0), with
+/// `gains[j]` the view's exposure and white-balance gain per channel `G_j`
+/// ([`crate::specular::evidence::view_gains`]; 1 where a view has none). `D` is the mean of the views that
+/// see no highlight, not their darkest one, so unlike [`chroma_from_cross_view`] the texture's noise does
+/// not bias the direction towards the surface's colour; and with the gains, a view photographed brighter
+/// does not add its surface's colour (`(G_j − 1) ⊙ D`) to its highlights' residuals. `None` when no sample
+/// is specular.
 pub fn chroma_from_residuals(
     problem: &Problem,
     diffuse: &[[f32; 3]],
     g: &[Vec<f32>],
+    gains: &[[f32; 3]],
     fraction: f64,
 ) -> Option<[f64; 3]> {
     // The positive g of every sample, and then the samples at or above the threshold, found in parallel in
@@ -540,7 +545,8 @@ pub fn chroma_from_residuals(
     let (_, &mut threshold, _) = all.select_nth_unstable_by(keep - 1, |a, b| b.total_cmp(a));
     drop(all);
     let mut sum = [0.0f64; 3];
-    for (view, g) in problem.views.iter().zip(g) {
+    for (j, (view, g)) in problem.views.iter().zip(g).enumerate() {
+        let gain = gains.get(j).copied().unwrap_or([1.0; 3]);
         let specular: Vec<usize> = g
             .par_iter()
             .enumerate()
@@ -550,7 +556,7 @@ pub fn chroma_from_residuals(
         for s in specular {
             let dd = render3(view, s, diffuse);
             for k in 0..3 {
-                sum[k] += f64::from(view.rgb(s)[k]) - dd[k];
+                sum[k] += f64::from(view.rgb(s)[k]) - f64::from(gain[k]) * dd[k];
             }
         }
     }
@@ -679,6 +685,47 @@ pub fn robust_separation(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::samples::SampleColours;
+    use crate::test_scene::problem_with_random_images;
+
+    #[test]
+    fn a_view_photographed_brighter_does_not_tint_the_light_colour() {
+        // A skin-coloured diffuse everywhere; view 0 photographed 1.6 times brighter (red a little more),
+        // and every view's highlight along a cool light colour at every sample whose index is a multiple of
+        // 50.
+        let mut problem = problem_with_random_images(5, 2, 3, 32);
+        let skin = [0.5f32, 0.3, 0.2];
+        let light = {
+            let c = [0.5f64, 0.6, 0.8];
+            let l = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+            c.map(|x| x / l)
+        };
+        let gains = [[1.7f32, 1.6, 1.5], [1.0; 3], [1.0; 3]];
+        let diffuse = vec![skin; problem.vertex_count()];
+        let mut g = Vec::new();
+        for (j, view) in problem.views.iter_mut().enumerate() {
+            let gv: Vec<f32> = (0..view.len())
+                .map(|s| if s % 50 == 0 { 0.3 } else { 0.0 })
+                .collect();
+            let colours = (0..view.len())
+                .map(|s| [0, 1, 2].map(|c| gains[j][c] * skin[c] + gv[s] * light[c] as f32))
+                .collect();
+            view.colours = SampleColours::Linear(colours);
+            g.push(gv);
+        }
+        let angle = |c: [f64; 3]| {
+            let d: f64 = (0..3).map(|k| c[k] * light[k]).sum();
+            d.min(1.0).acos().to_degrees()
+        };
+        let unit = vec![[1.0f32; 3]; 3];
+        let without = chroma_from_residuals(&problem, &diffuse, &g, &unit, 0.02).unwrap();
+        let with = chroma_from_residuals(&problem, &diffuse, &g, &gains, 0.02).unwrap();
+        assert!(angle(with) < 0.01, "{} degrees", angle(with));
+        assert!(angle(without) > 5.0, "{} degrees", angle(without));
+        // Fewer gains than views: the others count as 1.
+        let short = chroma_from_residuals(&problem, &diffuse, &g, &gains[..1], 0.02).unwrap();
+        assert!(angle(short) < 0.01);
+    }
 
     #[test]
     fn residuals_below_the_prior_along_c_are_not_specular() {

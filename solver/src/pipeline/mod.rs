@@ -46,7 +46,7 @@ use crate::samples::{
 };
 use crate::sh::{sh_basis, SH_COUNT};
 use crate::specular::evidence::{
-    confidence_of, saturated_excess, EvidenceSettings, EvidenceSummary, ViewEvidence,
+    confidence_of, saturated_excess, view_gains, EvidenceSettings, EvidenceSummary, ViewEvidence,
 };
 use crate::specular::fusion::{view_specular, ViewCues};
 use crate::specular::sheen::{

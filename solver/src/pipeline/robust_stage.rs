@@ -168,7 +168,15 @@ pub(super) fn robust_rounds(
     let mut history = std::mem::take(&mut result.history);
     let mut rounds = rs.iterations;
     for _ in 1..CHROMA_PASSES {
-        let Some(c) = chroma_from_residuals(&fine, &result.diffuse, &result.g, CHROMA_FRACTION)
+        // Each view's gains under this pass's diffuse, as the evidence test will find them: the residuals of
+        // a view photographed brighter hold its surface's colour besides the highlight's.
+        let gains: Vec<[f32; 3]> = fine
+            .views
+            .par_iter()
+            .map(|view| view_gains(view, &result.diffuse))
+            .collect();
+        let Some(c) =
+            chroma_from_residuals(&fine, &result.diffuse, &result.g, &gains, CHROMA_FRACTION)
         else {
             break;
         };
