@@ -28,7 +28,8 @@
 //!   under 2 %; smaller regions fit noise.
 //!
 //! Memory: the fine mesh's geometry is released before the rounds ([`crate::pipeline`]), so the model keeps
-//! per fine vertex a normal in three bytes and a region in two ([`SheenGeometry`]); the viewing direction
+//! per fine vertex a normal in three bytes, a region in two and its place in the region's cell in three
+//! ([`SheenGeometry`]); the viewing direction
 //! comes from the pixel's ray (focal lengths and principal point: the lens distortion moves it by under a
 //! degree, far inside the lobe's width).
 
@@ -102,6 +103,11 @@ pub struct SheenGeometry {
     normals: Vec<[i8; 3]>,
     /// Each vertex's region.
     region: Vec<u16>,
+    /// Each vertex's place within its region's cell, per axis in 256ths of the side (the strength is
+    /// interpolated between the cells' centres from it, [`SheenModel::strength_at`]).
+    within: Vec<[u8; 3]>,
+    /// The grid's cells per axis.
+    dims: [usize; 3],
     /// The number of regions.
     regions: usize,
 }
@@ -126,20 +132,25 @@ impl SheenGeometry {
             side *= 1.25;
         }
         let d = dims(side);
-        let region = positions
+        let (region, within): (Vec<u16>, Vec<[u8; 3]>) = positions
             .par_iter()
             .map(|p| {
-                let cell = [0, 1, 2].map(|a| {
-                    let c = ((f64::from(p[a]) - lo[a]) / side).floor();
-                    if c.is_finite() {
-                        (c.max(0.0) as usize).min(d[a] - 1)
-                    } else {
-                        0
+                let place = [0, 1, 2].map(|a| {
+                    let u = (f64::from(p[a]) - lo[a]) / side;
+                    if !u.is_finite() {
+                        return (0, 0);
                     }
+                    let c = (u.floor().max(0.0) as usize).min(d[a] - 1);
+                    let f = ((u - c as f64) * 256.0).floor().clamp(0.0, 255.0) as u8;
+                    (c, f)
                 });
-                (cell[0] + d[0] * (cell[1] + d[1] * cell[2])) as u16
+                let cell = place.map(|(c, _)| c);
+                (
+                    (cell[0] + d[0] * (cell[1] + d[1] * cell[2])) as u16,
+                    place.map(|(_, f)| f),
+                )
             })
-            .collect();
+            .unzip();
         let normals = normals
             .par_iter()
             .map(|n| n.map(|c| (c.clamp(-1.0, 1.0) * 127.0).round() as i8))
@@ -147,6 +158,8 @@ impl SheenGeometry {
         SheenGeometry {
             normals,
             region,
+            within,
+            dims: d,
             regions: d.iter().product(),
         }
     }
@@ -400,6 +413,55 @@ pub struct SheenModel {
 }
 
 impl SheenModel {
+    /// The strength at vertex `v`: the regions' `k_R` interpolated trilinearly between the centres of
+    /// their cells (clamped at the grid's faces), so that the removed sheen has no seam where one region
+    /// meets the next. A region without a sheen (`k_R = 0`: too few samples, or a specular the lobe does
+    /// not explain) keeps none, and counts for nothing in its neighbours' interpolation: spread into such
+    /// regions, the strength of the glossy ones made the studio family's seeds 3 and 4 worse (RMSE×100
+    /// 1.263 → 1.393 and 1.158 → 1.172); kept out, the interpolation raised the suite's SSIM on 17 of the
+    /// 20 captures with something to remove and lowered it on none (EVALUATION.md, "The strength between
+    /// the regions").
+    pub fn strength_at(&self, geometry: &SheenGeometry, v: usize) -> f32 {
+        let d = geometry.dims;
+        let region = usize::from(geometry.region[v]);
+        let cell = [
+            region % d[0],
+            (region / d[0]) % d[1],
+            region / (d[0] * d[1]),
+        ];
+        let within = geometry.within[v];
+        // Per axis the two cells whose centres bracket the vertex and the weight of the second.
+        let axes = [0, 1, 2].map(|a| {
+            let u = cell[a] as f32 + (f32::from(within[a]) + 0.5) / 256.0 - 0.5;
+            let lo = u.floor();
+            let f = u - lo;
+            let clamp = |c: f32| (c.max(0.0) as usize).min(d[a] - 1);
+            (clamp(lo), clamp(lo + 1.0), f)
+        });
+        if self.strength[region] <= 0.0 {
+            return 0.0;
+        }
+        let (mut k, mut weight) = (0.0, 0.0);
+        for corner in 0..8 {
+            let pick = |a: usize| {
+                let (lo, hi, f) = axes[a];
+                if corner >> a & 1 == 1 {
+                    (hi, f)
+                } else {
+                    (lo, 1.0 - f)
+                }
+            };
+            let ((x, wx), (y, wy), (z, wz)) = (pick(0), pick(1), pick(2));
+            let w = wx * wy * wz;
+            let corner_k = self.strength[x + d[0] * (y + d[1] * z)];
+            if w > 0.0 && corner_k > 0.0 {
+                k += w * corner_k;
+                weight += w;
+            }
+        }
+        k / weight
+    }
+
     /// Raises each sample's specular `g` to the model's reach where that is more: `k_R p`, or with the
     /// view's intensity-ratio cue `ratio`, that cue up to [`RATIO_REACH`] times `k_R p`. Returns how much it
     /// added, summed over the samples.
@@ -416,7 +478,7 @@ impl SheenModel {
             .with_min_len(4096)
             .map(|(s, g)| {
                 let ids = view.vertex_ids(s);
-                let k = self.strength[geometry.region_of(ids)];
+                let k = self.strength_at(geometry, ids[0] as usize);
                 if k <= 0.0 {
                     return 0.0;
                 }
@@ -481,6 +543,44 @@ mod tests {
         // However small the share, the regions stay within u16.
         let fine = SheenGeometry::from_mesh(&positions, &normals, 1e-6);
         assert!(fine.regions() <= usize::from(u16::MAX));
+    }
+
+    #[test]
+    fn the_strength_runs_smoothly_between_the_regions_centres() {
+        // A row of vertices along x from 0 to 9.9, cut into two cells of 5.05: the strength is 0.5 in the
+        // first and 1 in the second, and between their centres it runs linearly from one to the other.
+        let positions: Vec<[f32; 3]> = (0..100).map(|i| [i as f32 * 0.1, 0.0, 0.0]).collect();
+        let normals = vec![[0.0, 0.0, 1.0]; positions.len()];
+        let geometry = SheenGeometry::from_mesh(&positions, &normals, 0.51);
+        assert_eq!(geometry.regions(), 2);
+        let side = 0.51 * 9.9;
+        let model = |strength: Vec<f32>| SheenModel {
+            light: [0.0, 0.0, 1.0],
+            strength,
+        };
+        let smooth = model(vec![0.5, 1.0]);
+        for (v, p) in positions.iter().enumerate() {
+            let expected = 0.5 + 0.5 * (f64::from(p[0]) / side - 0.5).clamp(0.0, 1.0);
+            let k = f64::from(smooth.strength_at(&geometry, v));
+            assert!(
+                (k - expected).abs() <= 0.5 / 256.0 + 1e-6,
+                "x {}: {k} against {expected}",
+                p[0]
+            );
+        }
+        // A region without a sheen stays without one, and lends no 0 to its neighbour's edge.
+        let beside_none = model(vec![0.0, 1.0]);
+        for (v, p) in positions.iter().enumerate() {
+            let expected = if f64::from(p[0]) < side { 0.0 } else { 1.0 };
+            assert_eq!(f64::from(beside_none.strength_at(&geometry, v)), expected);
+        }
+        // One region: its strength everywhere.
+        let one = SheenGeometry::from_mesh(&positions, &normals, 10.0);
+        let uniform = SheenModel {
+            light: [0.0, 0.0, 1.0],
+            strength: vec![0.3],
+        };
+        assert!((0..positions.len()).all(|v| (uniform.strength_at(&one, v) - 0.3).abs() < 1e-6));
     }
 
     #[test]
