@@ -430,13 +430,15 @@ impl SheenModel {
             region / (d[0] * d[1]),
         ];
         let within = geometry.within[v];
-        // Per axis the two cells whose centres bracket the vertex and the weight of the second.
+        // Per axis the two cells whose centres bracket the vertex and the weight of the second: in the
+        // upper half of its cell, the cell and the next; in the lower half, the one before and the cell.
         let axes = [0, 1, 2].map(|a| {
-            let u = cell[a] as f32 + (f32::from(within[a]) + 0.5) / 256.0 - 0.5;
-            let lo = u.floor();
-            let f = u - lo;
-            let clamp = |c: f32| (c.max(0.0) as usize).min(d[a] - 1);
-            (clamp(lo), clamp(lo + 1.0), f)
+            let (c, w) = (cell[a], f32::from(within[a]) + 0.5);
+            if w >= 128.0 {
+                (c, (c + 1).min(d[a] - 1), (w - 128.0) / 256.0)
+            } else {
+                (c.saturating_sub(1), c, (w + 128.0) / 256.0)
+            }
         });
         if self.strength[region] <= 0.0 {
             return 0.0;
