@@ -505,6 +505,23 @@ mod tests {
     use super::*;
     use crate::test_scene::problem_with_random_images;
 
+    /// A sphere seen by one view, its mesh one region.
+    fn one_region() -> (crate::energy::Problem, SheenGeometry) {
+        let problem = problem_with_random_images(3, 2, 1, 48);
+        let geometry = SheenGeometry::from_mesh(&problem.positions, &problem.normals, 10.0);
+        (problem, geometry)
+    }
+
+    /// The view's rays and each sample's mirrored direction.
+    fn rays_and_mirrored(
+        geometry: &SheenGeometry,
+        view: &ViewSamples,
+    ) -> (ViewRays, Vec<[f64; 3]>) {
+        let rays = rays_of(view);
+        let refl = reflections(geometry, view, &rays).map(|(r, _)| r).collect();
+        (rays, refl)
+    }
+
     fn rays_of(view: &ViewSamples) -> ViewRays {
         ViewRays {
             rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
@@ -587,14 +604,10 @@ mod tests {
 
     #[test]
     fn a_lobe_seen_in_some_views_is_fitted_and_carried_into_all() {
-        let problem = problem_with_random_images(3, 2, 1, 48);
-        let geometry = SheenGeometry::from_mesh(&problem.positions, &problem.normals, 10.0);
+        let (problem, geometry) = one_region();
         assert_eq!(geometry.regions(), 1);
         let view = &problem.views[0];
-        let rays = rays_of(view);
-        let refl: Vec<[f64; 3]> = reflections(&geometry, view, &rays)
-            .map(|(r, _)| r)
-            .collect();
+        let (rays, refl) = rays_and_mirrored(&geometry, view);
         // The light straight along the mean mirrored direction: every sample sees some of its lobe.
         let mut mean = [0.0; 3];
         for r in &refl {
@@ -660,13 +673,9 @@ mod tests {
 
     #[test]
     fn the_ratio_cue_is_let_through_between_the_lobe_and_its_reach() {
-        let problem = problem_with_random_images(3, 2, 1, 48);
-        let geometry = SheenGeometry::from_mesh(&problem.positions, &problem.normals, 10.0);
+        let (problem, geometry) = one_region();
         let view = &problem.views[0];
-        let rays = rays_of(view);
-        let refl: Vec<[f64; 3]> = reflections(&geometry, view, &rays)
-            .map(|(r, _)| r)
-            .collect();
+        let (rays, refl) = rays_and_mirrored(&geometry, view);
         let light = unit(refl[view.len() / 2]);
         let model = SheenModel {
             light,
@@ -710,13 +719,9 @@ mod tests {
 
     #[test]
     fn a_specular_the_lobe_does_not_explain_gets_no_strength() {
-        let problem = problem_with_random_images(3, 2, 1, 48);
-        let geometry = SheenGeometry::from_mesh(&problem.positions, &problem.normals, 10.0);
+        let (problem, geometry) = one_region();
         let view = &problem.views[0];
-        let rays = rays_of(view);
-        let refl: Vec<[f64; 3]> = reflections(&geometry, view, &rays)
-            .map(|(r, _)| r)
-            .collect();
+        let (rays, refl) = rays_and_mirrored(&geometry, view);
         let light = unit(refl[0]);
         // Speckle: every seventh sample, wherever the lobe is.
         let speckle: Vec<f32> = (0..view.len())
