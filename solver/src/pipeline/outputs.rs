@@ -230,6 +230,9 @@ pub(super) fn view_rays(view: &ViewInput<'_>) -> Option<ViewRays> {
     })
 }
 
+/// The common sheen as fitted: what it keeps of the fine mesh, and its model.
+pub(super) type FittedSheen = (SheenGeometry, SheenModel);
+
 /// The common sheen's model ([`crate::specular::sheen`]): the dominant light from the cross-view `g`, then
 /// each region's strength fitted to the fused cues of the views [`fit_views`] picks. A large capture's images
 /// are read for their ratio cue and let go again (the outputs read them once more); a small one's stay held.
@@ -241,7 +244,7 @@ pub(super) fn common_sheen(
     result: &RobustResult,
     chroma: [f64; 3],
     geometry: SheenGeometry,
-) -> Result<(Option<(SheenGeometry, SheenModel)>, Vec<CarriedView>), SolverError> {
+) -> Result<(Option<FittedSheen>, Vec<CarriedView>), SolverError> {
     let started = std::time::Instant::now();
     let mut sums = [0.0; 4];
     for ((view, view_in), g) in fine.views.iter().zip(&input.views).zip(&result.g) {
