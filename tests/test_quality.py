@@ -13,7 +13,7 @@ doing no harm on real photographs (EVALUATION.md, "After"): the issue-5 bars bel
 (`--evidence off`, the runs named "cues", "cross" and "coarse"). The common sheen (`solver/src/specular/sheen.rs`),
 which runs only behind the evidence test, gives that removal back: the default is held to beating the input, the
 paper and itself without the sheen, with at most 50 % of the input's RMSE (it is at 43 % here, the cues at 44 %,
-without the sheen 51 %).
+without the sheen 50 %).
 The last tests hold every bar, SSIM included, on captures with the sensor noise of images resized 2x down
 (`hlr synth --noise-scale 0.5`), as the paper's 800x400 crops of 24-Mpixel photographs were: on a fine mesh
 (4 covered pixels per vertex: at most 40% of the input's RMSE, the solver issue's bar) and on the Poisson-like
@@ -142,8 +142,8 @@ def resized(hlr, tmp_path_factory, request):
 
 def test_on_resized_captures_the_default_beats_the_input(resized):
     """The default, with the evidence test: at most half the input's RMSE and a smaller spread across views. Its
-    SSIM stays within 0.003 of the input's but below it (0.9767 and 0.9769 against 0.9782): on these low-noise
-    captures the faint tails the test leaves cost structure; the cues without it reach 0.9825 (issue 31 open)."""
+    SSIM is held within 0.003 of the input's; with the common sheen it is above it (0.9830 and 0.9832 against
+    0.9782), where before the sheen the faint tails the test leaves had cost structure (0.9767 and 0.9769)."""
     r, i = resized["robust"], resized["input"]
     assert r["rmse_x100"]["mean"] <= 0.5 * i["rmse_x100"]["mean"]
     assert r["ssim"]["mean"] >= i["ssim"]["mean"] - 0.003

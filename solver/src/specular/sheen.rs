@@ -414,13 +414,16 @@ pub struct SheenModel {
 
 impl SheenModel {
     /// The strength at vertex `v`: the regions' `k_R` interpolated trilinearly between the centres of
-    /// their cells (clamped at the grid's faces), so that the removed sheen has no seam where one region
-    /// meets the next. A region without a sheen (`k_R = 0`: too few samples, or a specular the lobe does
-    /// not explain) keeps none, and counts for nothing in its neighbours' interpolation: spread into such
-    /// regions, the strength of the glossy ones made the studio family's seeds 3 and 4 worse (RMSE×100
-    /// 1.263 → 1.393 and 1.158 → 1.172); kept out, the interpolation raised the suite's SSIM on 17 of the
-    /// 20 captures with something to remove and lowered it on none (EVALUATION.md, "The strength between
-    /// the regions").
+    /// their cells (clamped at the grid's faces), and never above the vertex's own region's, so that the
+    /// removed sheen steps down smoothly where a region meets a weaker one instead of at the cell's face.
+    /// A region without a sheen (`k_R = 0`: too few samples, or a specular the lobe does not explain)
+    /// keeps none, and counts for nothing in its neighbours' interpolation.
+    ///
+    /// Why the cap: uncapped, the strength of the regions at a sharp highlight's peak reached into their
+    /// neighbours, where the wide cos⁴ lobe then over-predicts (on `tests/test_quality.py`'s resized
+    /// capture at 4 px a vertex three views went from RMSE×100 0.89-1.03 to 1.67-2.00); capped, the suite's
+    /// five families with something to remove went from a summed RMSE×100 of 5.763 to 5.671 and the SSIM
+    /// rose on 17 of their 20 captures (EVALUATION.md, "The strength between the regions").
     pub fn strength_at(&self, geometry: &SheenGeometry, v: usize) -> f32 {
         let d = geometry.dims;
         let region = usize::from(geometry.region[v]);
@@ -461,7 +464,7 @@ impl SheenModel {
                 weight += w;
             }
         }
-        k / weight
+        (k / weight).min(self.strength[region])
     }
 
     /// Raises each sample's specular `g` to the model's reach where that is more: `k_R p`, or with the
@@ -567,7 +570,8 @@ mod tests {
     #[test]
     fn the_strength_runs_smoothly_between_the_regions_centres() {
         // A row of vertices along x from 0 to 9.9, cut into two cells of 5.05: the strength is 0.5 in the
-        // first and 1 in the second, and between their centres it runs linearly from one to the other.
+        // first and 1 in the second; between their centres it runs linearly from one to the other, capped
+        // at the vertex's own region's.
         let positions: Vec<[f32; 3]> = (0..100).map(|i| [i as f32 * 0.1, 0.0, 0.0]).collect();
         let normals = vec![[0.0, 0.0, 1.0]; positions.len()];
         let geometry = SheenGeometry::from_mesh(&positions, &normals, 0.51);
@@ -577,9 +581,11 @@ mod tests {
             light: [0.0, 0.0, 1.0],
             strength,
         };
+        // Towards the weaker region the stronger one steps down; the weaker one is not raised.
         let smooth = model(vec![0.5, 1.0]);
         for (v, p) in positions.iter().enumerate() {
-            let expected = 0.5 + 0.5 * (f64::from(p[0]) / side - 0.5).clamp(0.0, 1.0);
+            let linear = 0.5 + 0.5 * (f64::from(p[0]) / side - 0.5).clamp(0.0, 1.0);
+            let expected = if f64::from(p[0]) < side { 0.5 } else { linear };
             let k = f64::from(smooth.strength_at(&geometry, v));
             assert!(
                 (k - expected).abs() <= 0.5 / 256.0 + 1e-6,
