@@ -106,10 +106,8 @@ pub struct SheenGeometry {
     /// Each vertex's place within its region's cell, per axis in 256ths of the side (the strength is
     /// interpolated between the cells' centres from it, [`SheenModel::strength_at`]).
     within: Vec<[u8; 3]>,
-    /// The grid's cells per axis.
+    /// The grid's cells per axis (their product is the number of regions).
     dims: [usize; 3],
-    /// The number of regions.
-    regions: usize,
 }
 
 impl SheenGeometry {
@@ -160,13 +158,12 @@ impl SheenGeometry {
             region,
             within,
             dims: d,
-            regions: d.iter().product(),
         }
     }
 
     /// The number of regions.
     pub fn regions(&self) -> usize {
-        self.regions
+        self.dims.iter().product()
     }
 
     /// The region of a sample whose triangle has the vertices `ids` (its first vertex's).
