@@ -609,6 +609,28 @@ pub(crate) fn square_max_over_samples(
     crop.gathered(&view.pixel, &map)
 }
 
+/// Whether the `(2r + 1)²` pixels around each sample of `view` all hold a sample: the sample sees its whole
+/// neighbourhood (false near the silhouette, a hole or the samples' bounding box).
+pub(crate) fn whole_square_over_samples(view: &ViewSamples, radius: usize) -> Vec<bool> {
+    let crop = SampleBox::of(view);
+    let mut map = Vec::new();
+    crop.fill_from_samples_over(&view.pixel, &mut map, 1.0, |_| 0.0);
+    square_max(&mut map, crop.width, radius);
+    let open = crop.gathered(&view.pixel, &map);
+    let w = crop.image_width.max(1);
+    let r = radius as u32;
+    let (x1, y1) = (crop.x0 + crop.width as u32, crop.y0 + crop.height as u32);
+    view.pixel
+        .par_iter()
+        .zip(open)
+        .with_min_len(4096)
+        .map(|(&p, open)| {
+            let (x, y) = (p % w, p / w);
+            open <= 0.0 && x >= crop.x0 + r && y >= crop.y0 + r && x + r < x1 && y + r < y1
+        })
+        .collect()
+}
+
 /// From this standard deviation (pixels) on, [`blurred_over_samples`] blurs a coarser grid.
 const COARSE_SIGMA: f64 = 6.0;
 

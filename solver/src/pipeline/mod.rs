@@ -45,10 +45,11 @@ use crate::samples::{
     ViewImage, ViewSamples,
 };
 use crate::sh::{sh_basis, SH_COUNT};
+use crate::specular::envelope::tolerant_envelope;
 use crate::specular::evidence::{
     confidence_of, saturated_excess, view_gains, EvidenceSettings, EvidenceSummary, ViewEvidence,
 };
-use crate::specular::fusion::{view_specular, ViewCues};
+use crate::specular::fusion::{view_specular, EvidenceInput, ViewCues};
 use crate::specular::sheen::{
     fit_views, light_from_sums, light_sums, SheenFit, SheenGeometry, SheenModel, ViewRays,
     FIT_PIXELS, LIGHT_STRIDE, REGION_SHARE,

@@ -40,8 +40,15 @@ pub(super) fn separation_from_robust(
         .collect();
     let weight = settings.robust.ratio_weight;
     let started = std::time::Instant::now();
+    let envelope = settings
+        .evidence
+        .enabled
+        .then(|| capture_envelope(&fine, &result.diffuse, chroma, &settings.evidence));
+    let envelope = envelope.as_deref();
     let (sheen, carried) = match sheen {
-        Some(geometry) => common_sheen(input, settings, &fine, &result, chroma, geometry)?,
+        Some(geometry) => {
+            common_sheen(input, settings, &fine, &result, chroma, geometry, envelope)?
+        }
         None => (None, Vec::new()),
     };
     // Each view's samples and g are dropped once its images are made: at full resolution the fine problem
@@ -96,7 +103,10 @@ pub(super) fn separation_from_robust(
                         &cross,
                         chroma,
                         weight,
-                        &settings.evidence,
+                        EvidenceInput {
+                            settings: &settings.evidence,
+                            envelope,
+                        },
                     )
                 });
                 let cross_sum = match &evidence {
@@ -230,6 +240,28 @@ pub(super) fn view_rays(view: &ViewInput<'_>) -> Option<ViewRays> {
     })
 }
 
+/// The capture's tolerant envelope per vertex ([`crate::specular::envelope`]) over the evidence's
+/// misregistration radius, each view's gains found as the evidence test finds them.
+fn capture_envelope(
+    fine: &Problem,
+    diffuse: &[[f32; 3]],
+    chroma: [f64; 3],
+    evidence: &EvidenceSettings,
+) -> Vec<f32> {
+    let gains: Vec<[f32; 3]> = fine
+        .views
+        .par_iter()
+        .map(|view| view_gains(view, diffuse))
+        .collect();
+    tolerant_envelope(
+        &fine.views,
+        &gains,
+        chroma,
+        |v| evidence.radius_for(v.width, v.height),
+        diffuse.len(),
+    )
+}
+
 /// The common sheen as fitted: what it keeps of the fine mesh, and its model.
 pub(super) type FittedSheen = (SheenGeometry, SheenModel);
 
@@ -244,6 +276,7 @@ pub(super) fn common_sheen(
     result: &RobustResult,
     chroma: [f64; 3],
     geometry: SheenGeometry,
+    envelope: Option<&[f32]>,
 ) -> Result<(Option<FittedSheen>, Vec<CarriedView>), SolverError> {
     let started = std::time::Instant::now();
     let mut sums = [0.0; 4];
@@ -289,7 +322,10 @@ pub(super) fn common_sheen(
                     g,
                     chroma,
                     settings.robust.ratio_weight,
-                    &settings.evidence,
+                    EvidenceInput {
+                        settings: &settings.evidence,
+                        envelope,
+                    },
                 )
             },
             || next.map(|(k, v)| held_image(k, v)),

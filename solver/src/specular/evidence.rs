@@ -24,6 +24,9 @@
 //!    confidence rises from 0 at `e = τ` to 1 at `e = 2τ`, and spreads to the samples beside those over
 //!    it (a lobe's tails lie beside its core; isolated noise has no neighbours).
 //!
+//! 5. **Other views, at the mesh's scale.** The confidence is vetoed where another view photographs as
+//!    much near the same surface point ([`super::envelope`]): misregistration beyond the radius above.
+//!
 //! The removed specular is then `min(g, e⁺) · confidence`: at most what the evidence shows, and nothing where
 //! it is weak, so the output is the input there. A surface whose colour is the light's own has no colour cue
 //! at all; there only the cross-view excess counts (the ratio cue is not trusted there, see
@@ -31,6 +34,7 @@
 
 use rayon::prelude::*;
 
+use super::envelope::{envelope_at, gain_along, veto_of};
 use crate::model::render3_at;
 use crate::sample_image::{block_means, blurred_over_samples, square_max_over_samples};
 use crate::samples::ViewSamples;
@@ -274,12 +278,14 @@ fn spread_confidence(view: &ViewSamples, seeds: Vec<f32>, sigma: f64) -> Vec<f32
 }
 
 /// The evidence of every sample of `view` for the cross-view specular, given the solve's `diffuse` per
-/// vertex and the unit light colour `chroma` (module doc).
+/// vertex and the unit light colour `chroma` (module doc); with the capture's tolerant `envelope` per vertex
+/// ([`super::envelope::tolerant_envelope`]) where it was made.
 pub fn evidence_from_view(
     view: &ViewSamples,
     diffuse: &[[f32; 3]],
     chroma: [f64; 3],
     settings: &EvidenceSettings,
+    envelope: Option<&[f32]>,
 ) -> ViewEvidence {
     let started = std::time::Instant::now();
     let gains = view_gains(view, diffuse);
@@ -357,6 +363,21 @@ pub fn evidence_from_view(
                         *e = e.max(mean);
                         *c = c.max(rc);
                     }
+                }
+            });
+    }
+    // The tolerant envelope's veto ([`super::envelope`]): no confidence where another view holds as much
+    // near the same surface point.
+    if let Some(envelope) = envelope {
+        let gamma = gain_along(gains, chroma);
+        confidence
+            .par_iter_mut()
+            .enumerate()
+            .with_min_len(4096)
+            .for_each(|(s, c)| {
+                let e = envelope_at(view, envelope, s);
+                if e.is_finite() {
+                    *c *= veto_of(dot(view.rgb(s)) - gamma * e, noise);
                 }
             });
     }
@@ -497,7 +518,7 @@ mod tests {
         }
         // The cross-view cue would call the brighter channels' excess specular: the evidence removes none.
         let cross = vec![0.2f32; view.len()];
-        let ev = evidence_from_view(&view, &diffuse, WHITE, &EvidenceSettings::default());
+        let ev = evidence_from_view(&view, &diffuse, WHITE, &EvidenceSettings::default(), None);
         let gated = ev.gated(&cross);
         let removed: f32 = gated.iter().sum::<f32>() / view.len() as f32;
         assert!(removed < 0.002, "mean removed {removed}");
@@ -520,7 +541,7 @@ mod tests {
         let cross: Vec<f32> = (0..view.len())
             .map(|s| if in_disc(view.pixel[s]) { 0.3 } else { 0.05 })
             .collect();
-        let ev = evidence_from_view(&view, &diffuse, WHITE, &EvidenceSettings::default());
+        let ev = evidence_from_view(&view, &diffuse, WHITE, &EvidenceSettings::default(), None);
         let gated = ev.gated(&cross);
         let (mut inside, mut n_in, mut outside, mut n_out) = (0.0, 0, 0.0, 0);
         for s in 0..view.len() {
@@ -561,7 +582,7 @@ mod tests {
             radius_px: Some(2.0),
             ..Default::default()
         };
-        let gated = evidence_from_view(&view, &diffuse, WHITE, &settings).gated(&cross);
+        let gated = evidence_from_view(&view, &diffuse, WHITE, &settings, None).gated(&cross);
         let mean = gated.iter().sum::<f32>() / view.len() as f32;
         assert!(mean < 0.01, "mean removed {mean}");
     }
@@ -600,13 +621,13 @@ mod tests {
             }
             sum / n.max(1) as f32
         };
-        let with =
-            evidence_from_view(&view, &diffuse, WHITE, &EvidenceSettings::default()).gated(&cross);
+        let with = evidence_from_view(&view, &diffuse, WHITE, &EvidenceSettings::default(), None)
+            .gated(&cross);
         let without = EvidenceSettings {
             region: 0.0,
             ..Default::default()
         };
-        let without = evidence_from_view(&view, &diffuse, WHITE, &without).gated(&cross);
+        let without = evidence_from_view(&view, &diffuse, WHITE, &without, None).gated(&cross);
         let (inside, outside) = (mean_over(&with, true), mean_over(&with, false));
         // A third of the sheen or more goes (the cap is the regional mean excess, under the sheen by the
         // off-line term's mean); the per-pixel test alone keeps almost all of it.

@@ -25,6 +25,16 @@ pub struct ViewCues {
     pub evidence: Option<ViewEvidence>,
 }
 
+/// What the evidence test of a view needs besides the view: its settings, and the capture's tolerant
+/// envelope per vertex ([`super::envelope`]) where it was made.
+#[derive(Debug, Clone, Copy)]
+pub struct EvidenceInput<'a> {
+    /// How the test runs.
+    pub settings: &'a EvidenceSettings,
+    /// The tolerant envelope per vertex, or `None`.
+    pub envelope: Option<&'a [f32]>,
+}
+
 /// One view's removed specular: the cross-view `g`, gated by the evidence where it runs, fused with the
 /// intensity-ratio cue where `ratio_weight > 0`; with the ratio cue and the evidence found.
 ///
@@ -37,12 +47,13 @@ pub fn view_specular(
     cross: &[f32],
     chroma: [f64; 3],
     ratio_weight: f64,
-    evidence: &EvidenceSettings,
+    evidence: EvidenceInput<'_>,
 ) -> ViewCues {
     let started = std::time::Instant::now();
     let found = evidence
+        .settings
         .enabled
-        .then(|| evidence_from_view(view, diffuse, chroma, evidence));
+        .then(|| evidence_from_view(view, diffuse, chroma, evidence.settings, evidence.envelope));
     let gated = found.as_ref().map(|e| e.gated(cross));
     let cross = gated.as_deref().unwrap_or(cross);
     let without_ratio = |found| ViewCues {

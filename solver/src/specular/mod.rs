@@ -6,8 +6,11 @@
 //!   sheen every view shares.
 //! - [`crate::specular::sheen`]: the common sheen, a lobe about the dominant light fitted per region to the two cues
 //!   above, which carries a broad lobe into the views where every view holds part of it.
+//! - [`crate::specular::envelope`]: the tolerant envelope, the cross-view comparison at the scale the mesh supports,
+//!   which vetoes the evidence where another view holds as much near the same surface point.
 //! - [`crate::specular::fusion`]: the removed specular of a view from the cross-view `g` of [`crate::robust`] and the two above.
 
+pub mod envelope;
 pub mod evidence;
 pub mod fusion;
 pub mod ratio;
