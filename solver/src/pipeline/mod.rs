@@ -54,6 +54,7 @@ use crate::specular::sheen::{
     fit_views, light_from_sums, light_sums, SheenFit, SheenGeometry, SheenModel, ViewRays,
     FIT_PIXELS, LIGHT_STRIDE, REGION_SHARE,
 };
+use crate::specular::smoothing::{smoothed_where_weak, SMOOTHING_SIGMA, SMOOTHING_STRONG};
 use crate::subdivide::{levels_for_pixels_per_vertex, raster_of_subdivided, subdivided};
 
 mod outputs;

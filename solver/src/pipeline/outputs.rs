@@ -120,6 +120,12 @@ pub(super) fn separation_from_robust(
                     }
                     _ => 0.0,
                 };
+                // With the evidence test off, the cues' `g` is removed as it is (the behaviour before it).
+                let g = if settings.evidence.enabled {
+                    smoothed_where_weak(&view, g, SMOOTHING_SIGMA, SMOOTHING_STRONG)
+                } else {
+                    g
+                };
                 let shares = CueShares {
                     cross: cross_sum,
                     ratio: fused_sum - cross_sum,

@@ -8,6 +8,7 @@
 //!   above, which carries a broad lobe into the views where every view holds part of it.
 //! - [`crate::specular::envelope`]: the tolerant envelope, the cross-view comparison at the scale the mesh supports,
 //!   which vetoes the evidence where another view holds as much near the same surface point.
+//! - [`crate::specular::smoothing`]: the removed specular smoothed where it is weak.
 //! - [`crate::specular::fusion`]: the removed specular of a view from the cross-view `g` of [`crate::robust`] and the two above.
 
 pub mod envelope;
@@ -15,3 +16,4 @@ pub mod evidence;
 pub mod fusion;
 pub mod ratio;
 pub mod sheen;
+pub mod smoothing;
