@@ -254,18 +254,24 @@ fn capture_envelope(
     chroma: [f64; 3],
     evidence: &EvidenceSettings,
 ) -> Vec<f32> {
+    let started = std::time::Instant::now();
     let gains: Vec<[f32; 3]> = fine
         .views
         .par_iter()
         .map(|view| view_gains(view, diffuse))
         .collect();
-    tolerant_envelope(
+    let envelope = tolerant_envelope(
         &fine.views,
         &gains,
         chroma,
         |v| evidence.radius_for(v.width, v.height),
         diffuse.len(),
-    )
+    );
+    tracing::debug!(
+        seconds = started.elapsed().as_secs_f64(),
+        "tolerant envelope"
+    );
+    envelope
 }
 
 /// The common sheen as fitted: what it keeps of the fine mesh, and its model.
