@@ -609,26 +609,32 @@ pub(crate) fn square_max_over_samples(
     crop.gathered(&view.pixel, &map)
 }
 
-/// Whether the `(2r + 1)²` pixels around each sample of `view` all hold a sample: the sample sees its whole
-/// neighbourhood (false near the silhouette, a hole or the samples' bounding box).
-pub(crate) fn whole_square_over_samples(view: &ViewSamples, radius: usize) -> Vec<bool> {
+/// [`square_max_over_samples`] where the `(2r + 1)²` pixels around a sample all hold a sample (it sees its
+/// whole neighbourhood), `f32::INFINITY` where they do not (near the silhouette, a hole or the samples'
+/// bounding box): one map, whose pixels without a sample hold the infinity that marks them.
+pub(crate) fn square_max_where_whole(
+    view: &ViewSamples,
+    values: &[f32],
+    radius: usize,
+) -> Vec<f32> {
     let crop = SampleBox::of(view);
     let mut map = Vec::new();
-    crop.fill_from_samples_over(&view.pixel, &mut map, 1.0, |_| 0.0);
+    crop.fill_from_samples_over(&view.pixel, &mut map, f32::INFINITY, |s| values[s]);
     square_max(&mut map, crop.width, radius);
-    let open = crop.gathered(&view.pixel, &map);
+    let mut out = crop.gathered(&view.pixel, &map);
     let w = crop.image_width.max(1);
     let r = radius as u32;
     let (x1, y1) = (crop.x0 + crop.width as u32, crop.y0 + crop.height as u32);
-    view.pixel
-        .par_iter()
-        .zip(open)
+    out.par_iter_mut()
+        .zip(view.pixel.par_iter())
         .with_min_len(4096)
-        .map(|(&p, open)| {
+        .for_each(|(m, &p)| {
             let (x, y) = (p % w, p / w);
-            open <= 0.0 && x >= crop.x0 + r && y >= crop.y0 + r && x + r < x1 && y + r < y1
-        })
-        .collect()
+            if !(x >= crop.x0 + r && y >= crop.y0 + r && x + r < x1 && y + r < y1) {
+                *m = f32::INFINITY;
+            }
+        });
+    out
 }
 
 /// From this standard deviation (pixels) on, [`blurred_over_samples`] blurs a coarser grid.
@@ -1061,6 +1067,47 @@ mod tests {
             }
             assert_eq!(max[s], want, "sample {s}");
         }
+    }
+
+    #[test]
+    fn the_square_max_where_whole_marks_every_window_with_a_pixel_without_a_sample() {
+        let problem = crate::test_scene::problem_with_random_images(5, 2, 1, 64);
+        let view = &problem.views[0];
+        let (width, height) = (view.width as usize, view.height as usize);
+        let values: Vec<f32> = (0..view.len()).map(|s| (s % 7) as f32).collect();
+        let at: std::collections::HashMap<u32, f32> = view
+            .pixel
+            .iter()
+            .copied()
+            .zip(values.iter().copied())
+            .collect();
+        let radius = 3;
+        let max = square_max_where_whole(view, &values, radius);
+        let (mut whole, mut open) = (0, 0);
+        for (s, &p) in view.pixel.iter().enumerate() {
+            let (x, y) = (p as usize % width, p as usize / width);
+            let mut want = f32::NEG_INFINITY;
+            for yy in y as i64 - radius as i64..=(y + radius) as i64 {
+                for xx in x as i64 - radius as i64..=(x + radius) as i64 {
+                    let inside =
+                        (0..width as i64).contains(&xx) && (0..height as i64).contains(&yy);
+                    match at
+                        .get(&((yy * width as i64 + xx) as u32))
+                        .filter(|_| inside)
+                    {
+                        Some(&v) => want = want.max(v),
+                        None => want = f32::INFINITY,
+                    }
+                }
+            }
+            assert_eq!(max[s], want, "sample {s}");
+            if want.is_finite() {
+                whole += 1;
+            } else {
+                open += 1;
+            }
+        }
+        assert!(whole > 100 && open > 100, "{whole} whole, {open} open");
     }
 
     #[test]

@@ -24,9 +24,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 
 use rayon::prelude::*;
 
-use crate::sample_image::{
-    blurred_over_samples, square_max_over_samples, whole_square_over_samples,
-};
+use crate::sample_image::{blurred_over_samples, square_max_where_whole};
 use crate::samples::ViewSamples;
 
 /// The standard deviation (pixels) of the light blur before the neighbourhood's maximum: the maximum of
@@ -65,16 +63,14 @@ pub fn tolerant_envelope(
             })
             .collect();
         let along = blurred_over_samples(view, along, PRE_BLUR);
-        let r = radius(view);
-        let brightest = square_max_over_samples(view, &along, r);
+        let brightest = square_max_where_whole(view, &along, radius(view));
         drop(along);
-        let whole = whole_square_over_samples(view, r);
         // Non-negative floats order as their bits do, so the least is an atomic minimum of the bits.
         brightest
             .par_iter()
             .enumerate()
             .with_min_len(4096)
-            .filter(|&(s, _)| whole[s])
+            .filter(|&(_, m)| m.is_finite())
             .for_each(|(s, &m)| {
                 let bits = m.max(0.0).to_bits();
                 for v in view.vertex_ids(s) {
